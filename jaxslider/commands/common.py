@@ -1,0 +1,137 @@
+"""Options shared by the verbs that set up a rollout: preset, gains file, overrides."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import typing
+
+import jax.numpy as jnp
+
+from ..controller import ControllerConfig
+from ..gains import Gains, replace_gain
+from ..kernel import ShapeConfig
+from ..plant import PLANT_SPECS, PlantParams
+from ..presets import PRESETS, Preset, get_preset
+from ..simulate import SimConfig
+
+
+def add_setup_args(p: argparse.ArgumentParser, default_preset: str = "paper") -> None:
+    p.add_argument("--preset", default=default_preset, choices=sorted(PRESETS), help="starting point (default %(default)s)")
+    p.add_argument("--gains", metavar="FILE", help="gains file (jaxslider.gains/1) to run instead of the preset's gains")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a gain (K1=0), a plant parameter (plant.m=0.08), a controller setting "
+                        "(controller.differentiator=filtered, shape.adapt_gamma=true) or a run setting "
+                        "(sim.n_substeps=8); repeatable")
+    p.add_argument("--duration", type=float, metavar="S", help="simulated time [s]")
+    p.add_argument("--dt", type=float, metavar="S", help="control period [s]")
+    p.add_argument("--y0", type=float, metavar="M", help="initial position offset from r(0) [m]")
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed for sensor noise (default %(default)s)")
+
+
+def _parse_value(name: str, raw: str, typ):
+    if typ is bool:
+        low = raw.strip().lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"--set {name}: '{raw}' is not a boolean (use true or false)")
+    if typ is str:
+        return raw
+    try:
+        if typ is int:
+            return int(raw)
+        if typ is tuple:
+            return tuple(float(x) for x in raw.split(","))
+        return float(raw)
+    except ValueError:
+        raise ValueError(f"--set {name}: '{raw}' is not a valid {typ.__name__}") from None
+
+
+def _field_types(cls) -> dict:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints.get(f.name, type(f.default)) for f in dataclasses.fields(cls)}
+
+
+_CONTROLLER_TYPES = _field_types(ControllerConfig)
+_SHAPE_TYPES = {k: type(v) for k, v in ShapeConfig()._asdict().items()}
+_SIM_TYPES = {k: t for k, t in _field_types(SimConfig).items() if k not in ("controller", "reference")}
+
+
+def _resolve(name: str) -> tuple[str, str]:
+    """(namespace, field) for a --set name; bare names must be unambiguous."""
+    if "." in name:
+        ns, field = name.split(".", 1)
+        known = {"gains": Gains._fields, "plant": PlantParams._fields, "controller": tuple(_CONTROLLER_TYPES),
+                 "shape": tuple(_SHAPE_TYPES), "sim": tuple(_SIM_TYPES)}
+        if ns not in known:
+            raise ValueError(f"--set {name}: unknown namespace '{ns}' (allowed: {', '.join(known)})")
+        if field not in known[ns] or (ns == "controller" and field == "shape"):
+            raise ValueError(f"--set {name}: unknown name '{field}' in {ns} (known: {', '.join(known[ns])})")
+        return ns, field
+    if name in Gains._fields:
+        return "gains", name
+    hits = [ns for ns, fields in (("plant", PlantParams._fields), ("controller", _CONTROLLER_TYPES),
+                                  ("shape", _SHAPE_TYPES), ("sim", _SIM_TYPES)) if name in fields]
+    if not hits:
+        raise ValueError(f"--set {name}: unknown name (not a gain, plant, controller, shape or sim setting)")
+    if len(hits) > 1:
+        raise ValueError(f"--set {name}: ambiguous name, use one of {', '.join(f'{h}.{name}' for h in hits)}")
+    return hits[0], name
+
+
+def apply_overrides(preset: Preset, overrides: list[str]) -> Preset:
+    """Apply NAME=VALUE strings to a preset; ValueError names the first bad one."""
+    gains, plant, cfg = preset
+    ctrl, shape = cfg.controller, cfg.controller.shape
+    ctrl_changes, shape_changes, sim_changes = {}, {}, {}
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"--set '{item}': expected NAME=VALUE")
+        name, raw = (x.strip() for x in item.split("=", 1))
+        ns, field = _resolve(name)
+        if ns == "gains":
+            gains = replace_gain(gains, field, _parse_value(name, raw, float))
+        elif ns == "plant":
+            v = PLANT_SPECS[field].check(f"plant {field}", _parse_value(name, raw, float))
+            plant = plant._replace(**{field: jnp.asarray(v, jnp.float64)})
+        elif ns == "controller":
+            ctrl_changes[field] = _parse_value(name, raw, _CONTROLLER_TYPES[field])
+        elif ns == "shape":
+            shape_changes[field] = _parse_value(name, raw, _SHAPE_TYPES[field])
+        else:
+            sim_changes[field] = _parse_value(name, raw, _SIM_TYPES[field])
+    ctrl = dataclasses.replace(ctrl, shape=shape._replace(**shape_changes), **ctrl_changes)
+    cfg = dataclasses.replace(cfg, controller=ctrl, **sim_changes)
+    return Preset(gains, plant, cfg)
+
+
+def setup_from_args(args) -> Preset:
+    """The rollout an argument namespace describes, validated."""
+    preset = get_preset(args.preset)
+    if getattr(args, "gains", None):
+        from ..gainsfile import read_gains_file  # the export issue's strict loader
+        gf = read_gains_file(args.gains)
+        preset = preset._replace(gains=gf.gains, config=dataclasses.replace(preset.config, controller=gf.controller))
+    preset = apply_overrides(preset, args.overrides)
+    gains, plant, cfg = preset
+    changes = {}
+    if args.duration is not None:
+        changes["duration"] = args.duration
+    if args.y0 is not None:
+        changes["y0"] = args.y0
+    if args.dt is not None:
+        if not (math.isfinite(args.dt) and args.dt > 0):
+            raise ValueError(f"--dt = {args.dt} must be finite and > 0 [s]")
+        cfg = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, dt=args.dt))
+    cfg = dataclasses.replace(cfg, **changes)
+    if float(plant.delay) > cfg.max_delay:
+        cfg = dataclasses.replace(cfg, max_delay=int(plant.delay))
+    if cfg.n_periods < 2:
+        raise ValueError(f"duration = {cfg.duration:g} s is shorter than two control periods of {cfg.controller.dt:g} s")
+    from ..gains import validate_gains
+    from ..plant import validate_plant
+    validate_gains(gains)
+    validate_plant(plant)
+    return Preset(gains, plant, cfg)

@@ -1,0 +1,306 @@
+"""The controller, one control period at a time: differentiator, ideal model, KLMS observer,
+kernel shape adaptation, sliding mode law and force-to-voltage conversion.
+
+This is exactly what runs on the real machine (see `realtime.py` for the same law in numpy):
+it receives the measured position once per period and returns the coil voltage.
+
+    state, out = controller_step(gains, consts, cfg, state, y_meas, ref)
+
+`cfg` (a hashable `ControllerConfig`) holds the static settings and the nominal model; `gains`
+(a `Gains` pytree) holds everything that is tuned; `consts = controller_constants(gains, cfg)`
+holds what is derived from them once per rollout (filter matrices, kernel dictionary).
+Equation numbers refer to the paper; PAPER-NOTES n to ``shared/PAPER-NOTES.md``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.linalg
+
+from .gains import Gains
+from .kernel import ShapeConfig, ShapeState, generalized_gaussian, shape_init, shape_update
+from .reference import RefSample
+
+
+SURFACES = ("consistent", "literal")
+DIFFERENTIATORS = ("difference", "filtered")
+FORCE_TO_VOLTAGE = ("deadbeat", "static", "none")
+CENTRES = ("grid", "normal")
+IDEAL_INIT = ("reference", "plant")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Static controller settings (hashable; captured once per compiled rollout)."""
+
+    dt: float = 1e-4  # control period [s] (PAPER-NOTES 7: 10 kHz)
+    # nominal force model f0(y, v) = -c v - k y (Eq. 44) and mass
+    m: float = 0.0755  # [kg]
+    c: float = 0.105  # [N s/m]
+    k: float = 2.5  # [N/m]
+    # nominal electrical model, for the force-to-voltage conversion (PAPER-NOTES 4)
+    R: float = 17.5  # [ohm]
+    L: float = 27.5e-3  # [H]
+    a_hat: float = 31.7  # [N/A]
+    b_hat: float = 12.0  # [N/A]
+    k_hat: float = 100.0  # [1/m]
+    force_to_voltage: str = "deadbeat"  # 'deadbeat' | 'static' | 'none' (u = f_u: ideal force actuator)
+    surface: str = "consistent"  # 'consistent' (PAPER-NOTES 1) | 'literal' (Eq. 29 as printed)
+    differentiator: str = "difference"  # 'difference' (backward differences) | 'filtered'
+    compensation: bool = True  # use K* Delta_hat in f_u (Eq. 33)
+    ideal_init: str = "reference"  # ideal model starts at r(0) ('reference') or at the first sample ('plant')
+    # KLMS dictionary and state normalisation (PAPER-NOTES 3)
+    centres: str = "grid"  # 'grid': sqrt(N) x sqrt(N) over [-extent, extent]^2; 'normal': N(0, 1) draws
+    n_centres: int = 100
+    grid_extent: float = 1.5  # normalised units
+    centre_seed: int = 0  # for 'normal'
+    state_offset: tuple = (1e-3, 0.0)  # (y [m], v [m/s]) subtracted before scaling
+    state_scale: tuple = (1e-3, 4 * math.pi * 1e-3)  # (y [m], v [m/s]) divisors: Eq. 45 maps to the unit circle
+    eps_norm: float = 1e-3  # regularisation of 1/||k||^2 in Eq. 25 (0: literal)
+    shape: ShapeConfig = field(default_factory=ShapeConfig)
+
+    def __post_init__(self):
+        for name, allowed in (("surface", SURFACES), ("differentiator", DIFFERENTIATORS),
+                              ("force_to_voltage", FORCE_TO_VOLTAGE), ("centres", CENTRES),
+                              ("ideal_init", IDEAL_INIT)):
+            v = getattr(self, name)
+            if v not in allowed:
+                raise ValueError(f"controller {name} = '{v}' is unknown (allowed: {', '.join(allowed)})")
+        for name in ("dt", "m", "R", "L", "a_hat"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"controller {name} = {v!r} must be finite and > 0")
+        for name in ("c", "k", "b_hat", "k_hat", "eps_norm"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"controller {name} = {v!r} must be finite and >= 0")
+        if self.n_centres < 1:
+            raise ValueError(f"controller n_centres = {self.n_centres} must be >= 1")
+        if self.centres == "grid" and math.isqrt(self.n_centres) ** 2 != self.n_centres:
+            raise ValueError(f"controller n_centres = {self.n_centres} must be a perfect square for a grid")
+        if any(not (math.isfinite(s) and s > 0) for s in self.state_scale):
+            raise ValueError(f"controller state_scale = {self.state_scale} must be finite and > 0")
+
+
+def dictionary(cfg: ControllerConfig) -> np.ndarray:
+    """Kernel centres x~_i, (N, 2), in normalised coordinates (Eq. 14)."""
+    if cfg.centres == "grid":
+        n = math.isqrt(cfg.n_centres)
+        g = np.linspace(-cfg.grid_extent, cfg.grid_extent, n)
+        yy, vv = np.meshgrid(g, g, indexing="ij")
+        return np.stack([yy.ravel(), vv.ravel()], axis=1)
+    return np.random.default_rng(cfg.centre_seed).standard_normal((cfg.n_centres, 2))  # Section 6.1
+
+
+def normalise_state(cfg: ControllerConfig, y, v):
+    """x = ((y - y_c) / y_s, (v - v_c) / v_s): (2,) dimensionless kernel input (Eq. 14)."""
+    return jnp.stack([(y - cfg.state_offset[0]) / cfg.state_scale[0],
+                      (v - cfg.state_offset[1]) / cfg.state_scale[1]])
+
+
+def ideal_model_matrices(cfg: ControllerConfig):
+    """Exact zero-order-hold discretisation of m y'' = -c y' - k y + f over one period.
+
+    Returns (Ad (2, 2), Bd (2,)): (y*, v*)_{k+1} = Ad (y*, v*)_k + Bd f_u*_k.
+    """
+    A = np.array([[0.0, 1.0, 0.0], [-cfg.k / cfg.m, -cfg.c / cfg.m, 1.0 / cfg.m], [0.0, 0.0, 0.0]])
+    E = scipy.linalg.expm(A * cfg.dt)
+    return E[:2, :2], E[:2, 2]
+
+
+def filter_matrices(omega_f, dt):
+    """Exact ZOH discretisation of the 3rd-order state-variable differentiator.
+
+    z = (x, x', x'') estimates of a signal u: z0' = z1, z1' = z2,
+    z2' = w^3 (u - z0) - 3 w^2 z1 - 3 w z2 (triple pole at -w). omega_f: () [rad/s].
+    Returns (Ad (3, 3), Bd (3,)).
+    """
+    w = omega_f
+    z = jnp.zeros_like(w)
+    o = jnp.ones_like(w)
+    A = jnp.array([[z, o, z, z], [z, z, o, z], [-w**3, -3 * w**2, -3 * w, w**3], [z, z, z, z]])
+    E = jax.scipy.linalg.expm(A * dt)
+    return E[:3, :3], E[:3, 3]
+
+
+class Constants(NamedTuple):
+    """What the controller derives once per rollout from (gains, cfg)."""
+
+    centres: jnp.ndarray  # (N, 2) kernel dictionary, normalised units
+    ideal_Ad: jnp.ndarray  # (2, 2)
+    ideal_Bd: jnp.ndarray  # (2,) [s^2/kg, s/kg]
+    filt_Ad: jnp.ndarray  # (3, 3)
+    filt_Bd: jnp.ndarray  # (3,)
+    elec_a: jnp.ndarray  # () exp(-R dt / L), the nominal current's decay over one period
+
+
+def controller_constants(gains: Gains, cfg: ControllerConfig) -> Constants:
+    Ad, Bd = ideal_model_matrices(cfg)
+    if cfg.differentiator == "filtered":
+        fA, fB = filter_matrices(gains.omega_f, cfg.dt)
+    else:
+        fA, fB = jnp.eye(3), jnp.zeros(3)
+    return Constants(jnp.asarray(dictionary(cfg)), jnp.asarray(Ad), jnp.asarray(Bd), fA, fB,
+                     jnp.asarray(math.exp(-cfg.R * cfg.dt / cfg.L)))
+
+
+class ObserverState(NamedTuple):
+    """KLMS observer (Eq. 20)."""
+
+    y_hat: jnp.ndarray  # () position estimate [m]
+    v_hat: jnp.ndarray  # () velocity estimate [m/s]
+    w: jnp.ndarray  # (N,) kernel weights [N]
+
+
+class ControllerState(NamedTuple):
+    k: jnp.ndarray  # () periods done (int); the first sample initialises the differentiators
+    y_star: jnp.ndarray  # () ideal-model position [m]   (Eq. 3)
+    v_star: jnp.ndarray  # () ideal-model velocity [m/s]
+    observer: ObserverState
+    shape: ShapeState
+    diff_y: jnp.ndarray  # (3,) differentiator of y: (y, y', y'') [m, m/s, m/s^2]
+    diff_e: jnp.ndarray  # (3,) differentiator of e = y - y*
+    s_prev: jnp.ndarray  # () previous sliding variable [m/s^2]
+    f_q: jnp.ndarray  # () switching term and its derivative (Eq. 33, 37) [m/s^2]
+    df_q: jnp.ndarray  # () [m/s^3]
+    i_model: jnp.ndarray  # () nominal coil current at the period start (deadbeat conversion) [A]
+
+
+class ControlOutput(NamedTuple):
+    u: jnp.ndarray  # () commanded coil voltage [V] (force [N] when force_to_voltage == 'none')
+    f_u: jnp.ndarray  # () command force (Eq. 33) [N]
+    f_u_star: jnp.ndarray  # () ideal-model input (Eq. 32) [N]
+    delta_hat: jnp.ndarray  # () uncertainty estimate (Eq. 13) [N]
+    s: jnp.ndarray  # () sliding variable (Eq. 29) [m/s^2]
+    ds: jnp.ndarray  # () its derivative [m/s^3]
+    y_star: jnp.ndarray  # () ideal-model position [m]
+    e: jnp.ndarray  # () e = y_meas - y* [m]
+    sigma: jnp.ndarray  # () kernel width in use
+    gamma: jnp.ndarray  # () kernel shape in use
+
+
+def controller_init(gains: Gains, cfg: ControllerConfig) -> ControllerState:
+    z = jnp.zeros((), jnp.float64)
+    n = cfg.n_centres
+    return ControllerState(
+        k=jnp.zeros((), jnp.int32), y_star=z, v_star=z,
+        observer=ObserverState(z, z, jnp.zeros((n,), jnp.float64)),
+        shape=shape_init(gains.sigma, gains.gamma0, 2, cfg.shape),
+        diff_y=jnp.zeros(3), diff_e=jnp.zeros(3), s_prev=z, f_q=z, df_q=z, i_model=z)
+
+
+def f0(cfg: ControllerConfig, y, v):
+    """Nominal force model f0(y, v) = -c v - k y [N] (Eq. 44)."""
+    return -cfg.c * v - cfg.k * y
+
+
+def signed_power(x, p):
+    """sign(x) |x|^p with finite derivatives in x and p everywhere (0 at x = 0)."""
+    nz = x != 0
+    ax = jnp.where(nz, jnp.abs(x), 1.0)
+    return jnp.where(nz, jnp.sign(x) * jnp.exp(p * jnp.log(ax)), 0.0)
+
+
+def _differentiate(cfg, consts, z, x, first):
+    """One period of the differentiator of signal x; returns new (x, x', x'') estimates (3,).
+
+    'difference': backward differences x' = (x_k - x_{k-1}) / dt, x'' likewise from x'.
+    'filtered': the 3rd-order state-variable filter of `filter_matrices`.
+    Both start from the first sample with zero derivatives (no spike from an initial offset).
+    """
+    z = jnp.where(first, jnp.stack([x, 0.0 * x, 0.0 * x]), z)
+    if cfg.differentiator == "difference":
+        d1 = (x - z[0]) / cfg.dt
+        d2 = jnp.where(first, 0.0, (d1 - z[1]) / cfg.dt)
+        return jnp.stack([x, d1, d2])
+    return consts.filt_Ad @ z + consts.filt_Bd * x
+
+
+def controller_step(gains: Gains, consts: Constants, cfg: ControllerConfig,
+                    state: ControllerState, y_meas, ref: RefSample):
+    """One control period (Section 5.4, Steps 1-6).
+
+    Args:
+      y_meas: () measured position this period [m].
+      ref: `RefSample` of () values at this period: r [m], dr [m/s], ddr [m/s^2].
+    Returns (new `ControllerState`, `ControlOutput`).
+    """
+    T = cfg.dt
+    first = state.k == 0
+    # Ideal model start (PAPER-NOTES 7): at r(0) or at the first sample, at rest.
+    if cfg.ideal_init == "reference":
+        y_star = jnp.where(first, ref.r, state.y_star)
+        v_star = jnp.where(first, ref.dr, state.v_star)
+    else:
+        y_star = jnp.where(first, y_meas, state.y_star)
+        v_star = jnp.where(first, 0.0, state.v_star)
+
+    # Steps 1-2: position and its derivatives (PAPER-NOTES 5).
+    diff_y = _differentiate(cfg, consts, state.diff_y, y_meas, first)
+    v_meas = diff_y[1]
+    e = y_meas - y_star  # Eq. 4
+    diff_e = _differentiate(cfg, consts, state.diff_e, e, first)
+    de, dde_meas = diff_e[1], diff_e[2]
+
+    # Step 3: kernel shape (Section 5.3).
+    x = normalise_state(cfg, y_meas, v_meas)
+    shape = shape_update(state.shape, x, gains.eta_gamma, T, cfg.shape)
+
+    # Step 4: uncertainty estimate (Eq. 13-16).
+    obs = state.observer
+    kx = generalized_gaussian(x, consts.centres, shape.sigma, shape.gamma)  # Eq. 14
+    delta_hat = obs.w @ kx  # Eq. 13
+
+    # Step 5: ideal model input (Eq. 27, 32).
+    e_star = y_star - ref.r  # Eq. 27
+    de_star = v_star - ref.dr
+    f_u_star = cfg.m / gains.p3 * (-gains.p1 * e_star - gains.p2 * de_star) - f0(cfg, y_star, v_star) + cfg.m * ref.ddr
+    a_star = (f0(cfg, y_star, v_star) + f_u_star) / cfg.m  # Eq. 3
+    dde_star = a_star - ref.ddr  # Eq. 28
+
+    # Step 6: sliding surface (Eq. 29; PAPER-NOTES 1) and control input (Eq. 33, 37).
+    if cfg.surface == "consistent":
+        s = gains.p1 * e_star + gains.p2 * de_star + gains.p3 * dde_star + gains.p4 * e + gains.p5 * de + dde_meas
+    else:  # Eq. 29 as printed
+        s = gains.p1 * e + gains.p2 * de + gains.p3 * dde_meas + gains.p4 * e_star + gains.p5 * de_star + dde_star
+    ds = jnp.where(first, 0.0, (s - state.s_prev) / T)
+    ddf_q = gains.K1 * signed_power(s, gains.gamma1) + (gains.K2 + gains.Delta_bar) * signed_power(ds, gains.gamma2)  # Eq. 37
+    comp = gains.K_star * delta_hat if cfg.compensation else 0.0
+    f_u = f_u_star + cfg.m * (-gains.p4 * e - gains.p5 * de) - f0(cfg, e, de) - comp - cfg.m * state.f_q  # Eq. 33
+
+    # Force to voltage (PAPER-NOTES 4): nominal inversion of Eq. 7 with back-EMF.
+    phi = cfg.a_hat - cfg.b_hat * (jnp.cosh(cfg.k_hat * y_meas) - 1.0)  # Eq. 8, nominal
+    i_des = f_u / phi
+    if cfg.force_to_voltage == "deadbeat":
+        # u held over the period brings the nominal current from i_model to i_des (exact ZOH of Eq. 7).
+        a = consts.elec_a
+        u = phi * v_meas + cfg.R * (i_des - a * state.i_model) / (1.0 - a)
+    elif cfg.force_to_voltage == "static":
+        u = cfg.R * i_des + phi * v_meas
+    else:
+        u = f_u
+
+    # Observer update over the period with f_u held (Eq. 20, 23-25), forward Euler.
+    ey, ev = y_meas - obs.y_hat, v_meas - obs.v_hat
+    v1 = gains.G1 * ey  # Eq. 23
+    v2 = gains.p_y * ey + f0(cfg, ey, ev) / cfg.m + gains.G2 * ev  # Eq. 24
+    v3 = kx * ev / (cfg.m * gains.p_eps * (cfg.eps_norm + kx @ kx))  # Eq. 25, regularised
+    observer = ObserverState(
+        y_hat=obs.y_hat + T * (obs.v_hat + v1),
+        v_hat=obs.v_hat + T * ((f0(cfg, obs.y_hat, obs.v_hat) + delta_hat + f_u) / cfg.m + v2),
+        w=obs.w + T * v3)
+
+    yv_star = consts.ideal_Ad @ jnp.stack([y_star, v_star]) + consts.ideal_Bd * f_u_star
+    new = ControllerState(
+        k=state.k + 1, y_star=yv_star[0], v_star=yv_star[1], observer=observer, shape=shape,
+        diff_y=diff_y, diff_e=diff_e, s_prev=s,
+        f_q=state.f_q + T * state.df_q + 0.5 * T**2 * ddf_q, df_q=state.df_q + T * ddf_q,
+        i_model=i_des)
+    out = ControlOutput(u=u, f_u=f_u, f_u_star=f_u_star, delta_hat=delta_hat, s=s, ds=ds,
+                        y_star=y_star, e=e, sigma=shape.sigma, gamma=shape.gamma)
+    return new, out

@@ -1,0 +1,123 @@
+"""Generalized Gaussian kernel (Eq. 15-16) and the online shape identification (Section 5.3).
+
+All functions are pure and differentiable in ``sigma`` and ``gamma`` everywhere, including
+when the state sits exactly on a centre: ``||x - c||^gamma`` is computed from the squared
+distance with the "double where" pattern, so neither the value nor any derivative is NaN.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax.scipy.special import digamma, gammaln
+
+
+def shape_factor(gamma):
+    """g(gamma) = sqrt(Gamma(3/gamma) / Gamma(1/gamma)) (Eq. 16). gamma: () > 0."""
+    return jnp.exp(0.5 * (gammaln(3.0 / gamma) - gammaln(1.0 / gamma)))
+
+
+def _safe_pow(q, p):
+    """q**p for q >= 0 with finite derivatives in q > 0 and in p; value 0 at q = 0."""
+    pos = q > 0
+    q_safe = jnp.where(pos, q, 1.0)
+    return jnp.where(pos, jnp.exp(p * jnp.log(q_safe)), 0.0)
+
+
+def generalized_gaussian(x, centres, sigma, gamma):
+    """Kernel vector k(x) (Eq. 14-16).
+
+    Args:
+      x: (d,) state in normalised coordinates (see `controller.normalise_state`).
+      centres: (N, d) dictionary x~_i in the same coordinates.
+      sigma: () kernel width (the standard deviation of the matching distribution).
+      gamma: () shape, > 0 (2: Gaussian, 1: Laplace).
+    Returns:
+      (N,) values kappa(x, x~_i) = exp(-(g(gamma) ||x - x~_i|| / sigma)^gamma), in (0, 1].
+    """
+    d2 = jnp.sum((x[None, :] - centres) ** 2, axis=-1)  # ||x - x~||^2
+    q = d2 * (shape_factor(gamma) / sigma) ** 2  # (g ||x - x~|| / sigma)^2
+    return jnp.exp(-_safe_pow(q, 0.5 * gamma))  # Eq. 15
+
+
+def kurtosis(gamma):
+    """Kurtosis of the generalized Gaussian distribution of shape gamma (Eq. 40).
+
+    K(gamma) = Gamma(5/gamma) Gamma(1/gamma) / Gamma(3/gamma)^2; K(2) = 3, K(1) = 6,
+    K -> 1.8 as gamma -> inf. gamma: any shape > 0 (array).
+    """
+    u = 1.0 / gamma
+    return jnp.exp(gammaln(5 * u) + gammaln(u) - 2 * gammaln(3 * u))
+
+
+def dkurtosis_dinvgamma(gamma):
+    """dK/d(1/gamma) = K (5 psi(5/gamma) + psi(1/gamma) - 6 psi(3/gamma)), > 0 (the denominator of Eq. 42)."""
+    u = 1.0 / gamma
+    return kurtosis(gamma) * (5 * digamma(5 * u) + digamma(u) - 6 * digamma(3 * u))
+
+
+class ShapeState(NamedTuple):
+    """Running moment estimates and the kernel shape they give (Section 5.3)."""
+
+    count: jnp.ndarray  # () samples seen, including the prior's pseudo-samples
+    mean: jnp.ndarray  # (d,) running mean of the normalised state
+    m2: jnp.ndarray  # () running 2nd central moment (pooled over the d components)
+    m4: jnp.ndarray  # () running 4th central moment
+    sigma: jnp.ndarray  # () kernel width in use
+    gamma: jnp.ndarray  # () kernel shape in use
+
+
+class ShapeConfig(NamedTuple):
+    """Static settings of the shape adaptation (PAPER-NOTES 6; docs/model.md)."""
+
+    adapt_sigma: bool = False  # Step 5: sigma <- sqrt(M2)
+    adapt_gamma: bool = False  # Step 6: Eq. 42
+    prior_count: float = 100.0  # weight of the initial (sigma0, gamma0) as pseudo-samples
+    min_rate: float = 1e-4  # floor of the averaging rate 1/count: forgetting after 1/min_rate samples
+    gamma_min: float = 0.3  # gamma is kept in [gamma_min, gamma_max]: K(gamma) only spans (1.8, inf)
+    gamma_max: float = 8.0
+
+
+def shape_init(sigma0, gamma0, dim: int, cfg: ShapeConfig) -> ShapeState:
+    """Start the moment estimates at the distribution the initial (sigma0, gamma0) describe (Step 1)."""
+    sigma0 = jnp.asarray(sigma0, jnp.float64)
+    gamma0 = jnp.asarray(gamma0, jnp.float64)
+    m2 = sigma0**2
+    return ShapeState(
+        count=jnp.asarray(cfg.prior_count, jnp.float64),
+        mean=jnp.zeros((dim,), jnp.float64),
+        m2=m2,
+        m4=kurtosis(gamma0) * m2**2,  # Eq. 39 with m = 2
+        sigma=sigma0,
+        gamma=gamma0,
+    )
+
+
+def shape_update(state: ShapeState, x, eta_gamma, dt, cfg: ShapeConfig) -> ShapeState:
+    """One control period of Section 5.3, Steps 2-6.
+
+    Args:
+      state: current estimates.
+      x: (d,) newly observed state sample, normalised coordinates (Step 2).
+      eta_gamma: () adaptation rate [1/s] (Eq. 42).
+      dt: () time since the previous sample [s].
+    Returns the new `ShapeState`. Moments are running averages with rate max(1/count, min_rate)
+    of the components of x about their running mean (Step 3); kurtosis phi = M4 / M2^2 (Eq. 40);
+    sigma = sqrt(M2) (Step 5); 1/gamma follows Eq. 42 by one forward-Euler step of length dt.
+    """
+    count = state.count + 1.0
+    rate = jnp.maximum(1.0 / count, cfg.min_rate)
+    mean = state.mean + rate * (x - state.mean)
+    dev = x - mean
+    m2 = state.m2 + rate * (jnp.mean(dev**2) - state.m2)  # Eq. 38-39, m = 1
+    m4 = state.m4 + rate * (jnp.mean(dev**4) - state.m4)  # Eq. 38-39, m = 2
+    sigma = jnp.sqrt(m2) if cfg.adapt_sigma else state.sigma  # Step 5
+    if cfg.adapt_gamma:
+        phi = m4 / m2**2  # Eq. 40 (observed)
+        g = state.gamma
+        inv_g = 1.0 / g + dt * eta_gamma * (phi - kurtosis(g)) / dkurtosis_dinvgamma(g)  # Eq. 42
+        inv_g = jnp.clip(inv_g, 1.0 / cfg.gamma_max, 1.0 / cfg.gamma_min)
+        gamma = 1.0 / inv_g
+    else:
+        gamma = state.gamma
+    return ShapeState(count, mean, m2, m4, sigma, gamma)

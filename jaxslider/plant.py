@@ -1,0 +1,151 @@
+"""The stage: linear motor on an air slider (Eq. 6-9), with optional real-world effects.
+
+State ``x = (y, v, i)``: position [m], velocity [m/s], coil current [A]. The input is the
+coil voltage ``u`` [V], held constant over each control period (zero-order hold), and the
+period is integrated with fixed-step RK4 in ``n_substeps`` steps.
+
+Every physical number is a field of `PlantParams` (a pytree of float64 scalars), so a batch of
+uncertain plants is a `PlantParams` of ``(B,)`` arrays under ``jax.vmap``.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .ranges import Range
+
+MU0_LITERAL = 4 * math.pi * 1e-5  # Table 1 as printed [H/m] (the physical constant is 4 pi 1e-7)
+
+
+class PlantParams(NamedTuple):
+    """True plant and sensor. Scalars ``()`` each (``(B,)`` in a batch)."""
+
+    m: jnp.ndarray  # moving mass [kg]
+    c: jnp.ndarray  # viscous friction [N s/m]
+    R: jnp.ndarray  # coil resistance [ohm]
+    L: jnp.ndarray  # coil inductance [H]
+    a_hat: jnp.ndarray  # flux linkage at centre [N/A = V s/m]          (Eq. 8)
+    b_hat: jnp.ndarray  # flux linkage fall-off [N/A]                   (Eq. 8)
+    k_hat: jnp.ndarray  # flux linkage spatial rate [1/m]               (Eq. 8)
+    l_y: jnp.ndarray  # coil length along y [m]                         (Eq. 9)
+    w_scale: jnp.ndarray  # prefactor of W' [m/H = N/(N/A)^2]              (Eq. 9; PAPER-NOTES 2)
+    k_spring: jnp.ndarray  # spring of the ideal-force plant only [N/m] (nominal preset)
+    ripple_amp: jnp.ndarray  # force ripple / cogging amplitude [N]
+    ripple_pitch: jnp.ndarray  # its spatial period [m]
+    ripple_phase: jnp.ndarray  # its phase [rad]
+    coulomb: jnp.ndarray  # smooth Coulomb friction level [N]
+    coulomb_v: jnp.ndarray  # velocity scale of its tanh smoothing [m/s]
+    dist_const: jnp.ndarray  # constant external force [N]
+    dist_amp: jnp.ndarray  # sinusoidal external force amplitude [N]
+    dist_freq: jnp.ndarray  # its frequency [Hz]
+    u_max: jnp.ndarray  # driver voltage limit [V] (inf: none)
+    noise_std: jnp.ndarray  # position sensor noise standard deviation [m]
+    quantum: jnp.ndarray  # position sensor resolution [m] (0: none)
+    delay: jnp.ndarray  # computation delay [whole control periods] (integer-valued)
+
+
+_INF = math.inf
+PLANT_SPECS: dict[str, Range] = {
+    "m": Range("kg", 0.0), "c": Range("N s/m", 0.0, low_open=False), "R": Range("ohm", 0.0),
+    "L": Range("H", 0.0), "a_hat": Range("N/A", 0.0), "b_hat": Range("N/A", 0.0, low_open=False),
+    "k_hat": Range("1/m", 0.0, low_open=False), "l_y": Range("m", 0.0), "w_scale": Range("m/H"),
+    "k_spring": Range("N/m", 0.0, low_open=False), "ripple_amp": Range("N", 0.0, low_open=False),
+    "ripple_pitch": Range("m", 0.0), "ripple_phase": Range("rad"), "coulomb": Range("N", 0.0, low_open=False),
+    "coulomb_v": Range("m/s", 0.0), "dist_const": Range("N"), "dist_amp": Range("N", 0.0, low_open=False),
+    "dist_freq": Range("Hz", 0.0, low_open=False), "u_max": Range("V", 0.0, allow_inf=True),
+    "noise_std": Range("m", 0.0, low_open=False), "quantum": Range("m", 0.0, low_open=False),
+    "delay": Range("control periods", 0.0, 1000.0, low_open=False, high_open=False, integer=True),
+}
+assert tuple(PLANT_SPECS) == PlantParams._fields
+
+
+def validate_plant(p: PlantParams) -> PlantParams:
+    """Return p unchanged, or raise ValueError naming the first parameter outside its range."""
+    for name in PlantParams._fields:
+        PLANT_SPECS[name].check(f"plant {name}", float(getattr(p, name)))
+    return p
+
+
+def flux(p: PlantParams, y):
+    """Phi(y) = a - b (cosh(k y) - 1)  [N/A] (Eq. 8). y: () [m]."""
+    return p.a_hat - p.b_hat * (jnp.cosh(p.k_hat * y) - 1.0)
+
+
+def magnetic_shape(a_hat, b_hat, k_hat, l_y, y):
+    """The bracket of Eq. 9 [(N/A)^2]: -b^2 sinh(k l_y) sinh(2 k y) + 4 (a b + b^2) sinh(k l_y/2) sinh(k y)."""
+    return (-(b_hat**2) * jnp.sinh(k_hat * l_y) * jnp.sinh(2 * k_hat * y)
+            + 4 * (a_hat * b_hat + b_hat**2) * jnp.sinh(0.5 * k_hat * l_y) * jnp.sinh(k_hat * y))
+
+
+def magnetic_shape_slope(a_hat, b_hat, k_hat, l_y):
+    """d/dy of `magnetic_shape` at y = 0 [(N/A)^2 / m]."""
+    return (-2 * k_hat * b_hat**2 * math.sinh(k_hat * l_y)
+            + 4 * k_hat * (a_hat * b_hat + b_hat**2) * math.sinh(0.5 * k_hat * l_y))
+
+
+def w_scale_calibrated(stiffness, a_hat, b_hat, k_hat, l_y):
+    """Prefactor of Eq. 9 such that dW'/dy(0) = stiffness [N/m] (PAPER-NOTES 2)."""
+    return stiffness / magnetic_shape_slope(a_hat, b_hat, k_hat, l_y)
+
+
+def w_scale_literal(L_x, L_z, mu0, mu_f):
+    """Prefactor of Eq. 9 as printed: L_x L_z (mu0 - mu_f) / (2 mu0 mu_f)."""
+    return L_x * L_z * (mu0 - mu_f) / (2 * mu0 * mu_f)
+
+
+def magnetic_force(p: PlantParams, y):
+    """W'(y) [N] (Eq. 9); enters the force balance with a minus sign (Eq. 6). y: () [m]."""
+    return p.w_scale * magnetic_shape(p.a_hat, p.b_hat, p.k_hat, p.l_y, y)
+
+
+def extra_force(p: PlantParams, t, y, v):
+    """Forces beyond the paper's model [N]: ripple/cogging, smooth Coulomb friction, disturbance."""
+    ripple = p.ripple_amp * jnp.sin(2 * jnp.pi * y / p.ripple_pitch + p.ripple_phase)
+    friction = -p.coulomb * jnp.tanh(v / p.coulomb_v)
+    dist = p.dist_const + p.dist_amp * jnp.sin(2 * jnp.pi * p.dist_freq * t)
+    return ripple + friction + dist
+
+
+def derivatives(p: PlantParams, t, x, u, force_actuator: bool = False):
+    """dx/dt of the plant. x: (3,) (y [m], v [m/s], i [A]); u: () voltage [V], or force [N] when
+    ``force_actuator`` (the nominal plant m y'' = -c y' - k y + f_u, current unused)."""
+    y, v, i = x[0], x[1], x[2]
+    if force_actuator:
+        acc = (-p.c * v - p.k_spring * y + u + extra_force(p, t, y, v)) / p.m
+        return jnp.stack([v, acc, jnp.zeros_like(i)])
+    phi = flux(p, y)
+    acc = (-p.c * v + phi * i - magnetic_force(p, y) + extra_force(p, t, y, v)) / p.m  # Eq. 6
+    di = (-p.R * i - phi * v + u) / p.L  # Eq. 7
+    return jnp.stack([v, acc, di])
+
+
+def rk4_period(p: PlantParams, t0, x, u, dt, n_substeps: int, force_actuator: bool = False):
+    """Integrate one control period [t0, t0 + dt] with u held, by n_substeps RK4 steps.
+
+    x: (3,) state at t0; u: () held input; dt: () period [s]. Returns (3,) state at t0 + dt.
+    """
+    h = dt / n_substeps
+    f = lambda t, x: derivatives(p, t, x, u, force_actuator)
+    for j in range(n_substeps):  # static, unrolled: n_substeps is small
+        t = t0 + j * h
+        k1 = f(t, x)
+        k2 = f(t + 0.5 * h, x + 0.5 * h * k1)
+        k3 = f(t + 0.5 * h, x + 0.5 * h * k2)
+        k4 = f(t + h, x + h * k3)
+        x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def measure(p: PlantParams, y, noise):
+    """Position the controller receives [m]: y + noise_std * noise, then quantised to `quantum`.
+
+    y: () true position [m]; noise: () standard normal draw. Rounding passes the gradient
+    straight through (its true derivative is zero almost everywhere, which would stop tuning).
+    """
+    y_n = y + p.noise_std * noise
+    q_safe = jnp.where(p.quantum > 0, p.quantum, 1.0)
+    y_q = jnp.where(p.quantum > 0, jnp.round(y_n / q_safe) * q_safe, y_n)
+    return y_n + jax.lax.stop_gradient(y_q - y_n)  # value y_q, derivative 1

@@ -1,0 +1,202 @@
+"""The closed loop: plant, sensor, delay and controller, scanned over control periods.
+
+    traj = simulate(gains, plant, config, key)        # checked: raises RolloutError on NaN/inf
+    traj = rollout(gains, plant, config, key)         # pure: for jit, grad and vmap
+
+One control period (`make_step`): the sensor samples the plant, the controller computes the
+command, the command enters the delay line, the driver saturates it, and the plant is integrated
+over the period with that input held (zero-order hold, RK4).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .controller import (ControllerConfig, ControllerState, controller_constants, controller_init,
+                         controller_step)
+from .gains import Gains
+from .plant import PlantParams, measure, rk4_period
+from .reference import Reference
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Static settings of a rollout (hashable)."""
+
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    reference: Reference = field(default_factory=Reference)
+    duration: float = 2.0  # [s]
+    n_substeps: int = 4  # RK4 steps per control period
+    force_actuator: bool = False  # plant takes the command force directly (nominal preset)
+    max_delay: int = 0  # length of the delay line [periods]; plant.delay must not exceed it
+    y0: float = 0.0  # initial position offset from r(0) [m]
+    unroll: int = 1  # lax.scan unroll factor (speed only)
+
+    def __post_init__(self):
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"duration = {self.duration!r} must be finite and > 0 [s]")
+        if self.n_substeps < 1:
+            raise ValueError(f"n_substeps = {self.n_substeps} must be >= 1")
+        if self.max_delay < 0:
+            raise ValueError(f"max_delay = {self.max_delay} must be >= 0 [periods]")
+        if not math.isfinite(self.y0):
+            raise ValueError(f"y0 = {self.y0!r} must be finite [m]")
+
+    @property
+    def n_periods(self) -> int:
+        return int(round(self.duration / self.controller.dt))
+
+
+class LoopState(NamedTuple):
+    x: jnp.ndarray  # (3,) plant state (y [m], v [m/s], i [A])
+    ctrl: ControllerState
+    pending: jnp.ndarray  # (max_delay + 1,) commands not yet applied, newest first [V or N]
+
+
+class StepInputs(NamedTuple):
+    t: jnp.ndarray  # () period start [s]
+    r: jnp.ndarray  # () reference [m]
+    dr: jnp.ndarray  # () [m/s]
+    ddr: jnp.ndarray  # () [m/s^2]
+    dddr: jnp.ndarray  # () [m/s^3]
+    noise: jnp.ndarray  # () standard normal draw for the sensor
+
+
+class Trajectory(NamedTuple):
+    """Per-period signals, each (n_periods,) (a leading batch axis under vmap). SI units."""
+
+    t: jnp.ndarray  # period start [s]
+    r: jnp.ndarray  # reference [m]
+    y: jnp.ndarray  # true position at t [m]
+    v: jnp.ndarray  # true velocity [m/s]
+    i: jnp.ndarray  # coil current [A]
+    y_ideal: jnp.ndarray  # ideal-model position y* [m]
+    y_meas: jnp.ndarray  # what the controller received [m]
+    u: jnp.ndarray  # voltage the controller commanded this period [V] (force [N] with an ideal force actuator)
+    u_applied: jnp.ndarray  # what reached the coil: delayed and saturated [V]
+    f_u: jnp.ndarray  # command force [N] (Eq. 33)
+    delta: jnp.ndarray  # true uncertainty over the period: m dv/dt - f0 - f_u [N] (Eq. 2)
+    delta_hat: jnp.ndarray  # its estimate (Eq. 13) [N]
+    s: jnp.ndarray  # sliding variable [m/s^2]
+    sigma: jnp.ndarray  # kernel width
+    gamma: jnp.ndarray  # kernel shape
+
+
+class RolloutError(RuntimeError):
+    """A rollout produced NaN or inf."""
+
+
+def make_step(plant: PlantParams, config: SimConfig):
+    """Return the pure ``step(gains, state, inputs) -> (state, Trajectory sample)`` for this plant."""
+    cc = config.controller
+
+    def step(gains: Gains, consts, state: LoopState, inp: StepInputs):
+        y_meas = measure(plant, state.x[0], inp.noise)
+        ref = inp  # has r, dr, ddr
+        ctrl, out = controller_step(gains, consts, cc, state.ctrl, y_meas, ref)
+        command = out.f_u if config.force_actuator else out.u
+        pending = jnp.concatenate([command[None], state.pending[:-1]])
+        applied = pending[jnp.clip(plant.delay.astype(jnp.int32), 0, config.max_delay)]
+        applied = jnp.clip(applied, -plant.u_max, plant.u_max)
+        x1 = rk4_period(plant, inp.t, state.x, applied, cc.dt, config.n_substeps, config.force_actuator)
+        (y, v), (y1, v1) = state.x[:2], x1[:2]
+        # Eq. 2 over the period, in the controller's nominal model: exact integrals of v and y
+        # (trapezoid for y), so delta is what m y'' = f0 + f_u leaves unexplained.
+        delta = cc.m * (v1 - v) / cc.dt + cc.c * (y1 - y) / cc.dt + cc.k * 0.5 * (y + y1) - out.f_u
+        sample = Trajectory(t=inp.t, r=inp.r, y=y, v=v, i=state.x[2], y_ideal=out.y_star, y_meas=y_meas,
+                            u=out.u, u_applied=applied, f_u=out.f_u, delta=delta, delta_hat=out.delta_hat,
+                            s=out.s, sigma=out.sigma, gamma=out.gamma)
+        return LoopState(x1, ctrl, pending), sample
+
+    return step
+
+
+def step_inputs(plant: PlantParams, config: SimConfig, key) -> StepInputs:
+    n = config.n_periods
+    t = jnp.arange(n, dtype=jnp.float64) * config.controller.dt
+    ref = config.reference(t)
+    noise = jax.random.normal(key, (n,), jnp.float64)
+    return StepInputs(t, ref.r, ref.dr, ref.ddr, ref.dddr, noise)
+
+
+def initial_state(gains: Gains, config: SimConfig) -> LoopState:
+    r0 = config.reference(jnp.zeros(())).r
+    x0 = jnp.stack([r0 + config.y0, jnp.zeros(()), jnp.zeros(())])
+    return LoopState(x0, controller_init(gains, config.controller), jnp.zeros(config.max_delay + 1))
+
+
+def rollout(gains: Gains, plant: PlantParams, config: SimConfig, key, checkpoint_every: int = 0) -> Trajectory:
+    """Pure closed-loop rollout. gains: `Gains`; plant: `PlantParams`; key: PRNG key for sensor noise.
+
+    checkpoint_every > 0 scans blocks of that many periods under ``jax.checkpoint`` so reverse-mode
+    memory grows with n_periods / checkpoint_every + checkpoint_every instead of n_periods.
+    Returns a `Trajectory` of (n_periods,) signals; NaN/inf are not checked (see `simulate`).
+    """
+    step = make_step(plant, config)
+    consts = controller_constants(gains, config.controller)
+    inputs = step_inputs(plant, config, key)
+    state0 = initial_state(gains, config)
+    body = lambda s, inp: step(gains, consts, s, inp)
+    n = config.n_periods
+    if checkpoint_every and n % checkpoint_every == 0 and n > checkpoint_every:
+        blocks = jax.tree.map(lambda a: a.reshape((n // checkpoint_every, checkpoint_every) + a.shape[1:]), inputs)
+
+        @jax.checkpoint
+        def block(s, inp_block):
+            return jax.lax.scan(body, s, inp_block, unroll=config.unroll)
+
+        _, traj = jax.lax.scan(block, state0, blocks)
+        return jax.tree.map(lambda a: a.reshape((n,) + a.shape[2:]), traj)
+    _, traj = jax.lax.scan(body, state0, inputs, unroll=config.unroll)
+    return traj
+
+
+def first_nonfinite(traj: Trajectory):
+    """(signal name, period index) of the earliest NaN/inf in a concrete trajectory, or None."""
+    best = None
+    for name in Trajectory._fields:
+        a = np.asarray(getattr(traj, name))
+        bad = ~np.isfinite(a)
+        if bad.any():
+            k = int(np.argmax(bad.reshape(bad.shape[0], -1).any(axis=1) if a.ndim > 1 else bad))
+            if best is None or k < best[1]:
+                best = (name, k)
+    return best
+
+
+def check_trajectory(traj: Trajectory, dt: float) -> Trajectory:
+    """Raise `RolloutError` naming the first non-finite signal and its time; return traj otherwise."""
+    bad = first_nonfinite(traj)
+    if bad is not None:
+        name, k = bad
+        raise RolloutError(
+            f"rollout diverged: signal '{name}' is not finite at t = {k * dt:.6g} s (period {k}); "
+            f"last finite |y - r| = {_last_error(traj, k):.3g} m, |u| = {_last_abs(traj.u, k):.3g} V")
+    return traj
+
+
+def _last_abs(a, k):
+    a = np.asarray(a)[:k]
+    a = a[np.isfinite(a)]
+    return float(np.max(np.abs(a))) if a.size else float("nan")
+
+
+def _last_error(traj, k):
+    return _last_abs(np.asarray(traj.y) - np.asarray(traj.r), k)
+
+
+_rollout_jit = jax.jit(rollout, static_argnames=("config", "checkpoint_every"))
+
+
+def simulate(gains: Gains, plant: PlantParams, config: SimConfig, key=None) -> Trajectory:
+    """Run one closed-loop rollout (jit-compiled) and check it: raises `RolloutError` on NaN/inf."""
+    if key is None:
+        key = jax.random.PRNGKey(0)
+    if float(plant.delay) > config.max_delay:
+        raise ValueError(f"plant delay = {float(plant.delay):g} periods exceeds config max_delay = {config.max_delay}")
+    return check_trajectory(_rollout_jit(gains, plant, config, key), config.controller.dt)
