@@ -304,3 +304,6 @@ def controller_step(gains: Gains, consts: Constants, cfg: ControllerConfig,
     out = ControlOutput(u=u, f_u=f_u, f_u_star=f_u_star, delta_hat=delta_hat, s=s, ds=ds,
                         y_star=y_star, e=e, sigma=shape.sigma, gamma=shape.gamma)
     return new, out
+
+
+LAW = (controller_init, controller_constants, controller_step)  # see simulate.control_law

@@ -17,8 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .controller import (ControllerConfig, ControllerState, controller_constants, controller_init,
-                         controller_step)
+from .controller import ControllerConfig, ControllerState
 from .gains import Gains
 from .plant import PlantParams, measure, rk4_period
 from .reference import Reference
@@ -36,6 +35,7 @@ class SimConfig:
     max_delay: int = 0  # length of the delay line [periods]; plant.delay must not exceed it
     y0: float = 0.0  # initial position offset from r(0) [m]
     unroll: int = 1  # lax.scan unroll factor (speed only)
+    law: str = "smc"  # control law: 'smc' (the paper's, controller.py) or 'pid' (baseline.py)
 
     def __post_init__(self):
         if not (math.isfinite(self.duration) and self.duration > 0):
@@ -44,12 +44,26 @@ class SimConfig:
             raise ValueError(f"n_substeps = {self.n_substeps} must be >= 1")
         if self.max_delay < 0:
             raise ValueError(f"max_delay = {self.max_delay} must be >= 0 [periods]")
+        if self.law not in LAWS:
+            raise ValueError(f"law = '{self.law}' is unknown (allowed: {', '.join(LAWS)})")
         if not math.isfinite(self.y0):
             raise ValueError(f"y0 = {self.y0!r} must be finite [m]")
 
     @property
     def n_periods(self) -> int:
         return int(round(self.duration / self.controller.dt))
+
+
+LAWS = {"smc": "jaxslider.controller", "pid": "jaxslider.baseline"}
+
+
+def control_law(name: str):
+    """(init, constants, step) of a control law; all have the signatures of `controller.py`:
+    init(gains, cfg) -> state; constants(gains, cfg) -> consts;
+    step(gains, consts, cfg, state, y_meas, ref) -> (state, ControlOutput)."""
+    import importlib
+    mod = importlib.import_module(LAWS[name])
+    return mod.LAW
 
 
 class LoopState(NamedTuple):
@@ -94,11 +108,12 @@ class RolloutError(RuntimeError):
 def make_step(plant: PlantParams, config: SimConfig):
     """Return the pure ``step(gains, state, inputs) -> (state, Trajectory sample)`` for this plant."""
     cc = config.controller
+    _, _, law_step = control_law(config.law)
 
     def step(gains: Gains, consts, state: LoopState, inp: StepInputs):
         y_meas = measure(plant, state.x[0], inp.noise)
         ref = inp  # has r, dr, ddr
-        ctrl, out = controller_step(gains, consts, cc, state.ctrl, y_meas, ref)
+        ctrl, out = law_step(gains, consts, cc, state.ctrl, y_meas, ref)
         command = out.f_u if config.force_actuator else out.u
         pending = jnp.concatenate([command[None], state.pending[:-1]])
         applied = pending[jnp.clip(plant.delay.astype(jnp.int32), 0, config.max_delay)]
@@ -127,7 +142,8 @@ def step_inputs(plant: PlantParams, config: SimConfig, key) -> StepInputs:
 def initial_state(gains: Gains, config: SimConfig) -> LoopState:
     r0 = config.reference(jnp.zeros(())).r
     x0 = jnp.stack([r0 + config.y0, jnp.zeros(()), jnp.zeros(())])
-    return LoopState(x0, controller_init(gains, config.controller), jnp.zeros(config.max_delay + 1))
+    init, _, _ = control_law(config.law)
+    return LoopState(x0, init(gains, config.controller), jnp.zeros(config.max_delay + 1))
 
 
 def rollout(gains: Gains, plant: PlantParams, config: SimConfig, key, checkpoint_every: int = 0) -> Trajectory:
@@ -138,7 +154,7 @@ def rollout(gains: Gains, plant: PlantParams, config: SimConfig, key, checkpoint
     Returns a `Trajectory` of (n_periods,) signals; NaN/inf are not checked (see `simulate`).
     """
     step = make_step(plant, config)
-    consts = controller_constants(gains, config.controller)
+    consts = control_law(config.law)[1](gains, config.controller)
     inputs = step_inputs(plant, config, key)
     state0 = initial_state(gains, config)
     body = lambda s, inp: step(gains, consts, s, inp)
