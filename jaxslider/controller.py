@@ -118,14 +118,14 @@ def filter_matrices(omega_f, dt):
 
     z = (x, x', x'') estimates of a signal u: z0' = z1, z1' = z2,
     z2' = w^3 (u - z0) - 3 w^2 z1 - 3 w z2 (triple pole at -w). omega_f: () [rad/s].
-    Returns (Ad (3, 3), Bd (3,)).
+    Computed in the balanced coordinates (z0, z1/w, z2/w^2), where the matrix exponential is
+    well scaled. Returns (Ad (3, 3), Bd (3,)).
     """
     w = omega_f
-    z = jnp.zeros_like(w)
-    o = jnp.ones_like(w)
-    A = jnp.array([[z, o, z, z], [z, z, o, z], [-w**3, -3 * w**2, -3 * w, w**3], [z, z, z, z]])
+    A = w * jnp.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [-1.0, -3.0, -3.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
     E = jax.scipy.linalg.expm(A * dt)
-    return E[:3, :3], E[:3, 3]
+    D = jnp.stack([jnp.ones_like(w), w, w**2])
+    return D[:, None] * E[:3, :3] / D[None, :], D * E[:3, 3]
 
 
 class Constants(NamedTuple):

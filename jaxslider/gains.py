@@ -94,11 +94,12 @@ def gains_to_dict(gains: Gains) -> dict[str, float]:
 
 
 # Paper Table 1. gamma0 (not given; PAPER-NOTES 7) starts at the Gaussian, 2.
-# omega_f is not in the paper (it differentiates y); 2*pi*1 kHz is used when the filtered
+# omega_f is not in the paper (it differentiates y); 2*pi*2 kHz (stable with Table 1 p4, p5 without
+# delay; 1 kHz is not) is used when the filtered
 # differentiator is selected.
 PAPER_GAINS = dict(
     p1=625_000.0, p2=5000.0, p3=10.0, p4=5_250_000.0, p5=5000.0,
     K1=500.0, K2=200.0, gamma1=0.8, gamma2=0.7, K_star=0.9, Delta_bar=100.0,
     G1=10.0, G2=10.0, p_y=100.0, p_eps=7.0, sigma=0.1, gamma0=2.0, eta_gamma=0.1,
-    omega_f=2 * math.pi * 1000.0,
+    omega_f=2 * math.pi * 2000.0,
 )
