@@ -221,6 +221,26 @@ def _differentiate(cfg, consts, z, x, first):
     return consts.filt_Ad @ z + consts.filt_Bd * x
 
 
+def force_to_voltage(cfg: ControllerConfig, consts: Constants, f_u, y_meas, v_meas, i_model):
+    """Force to voltage (PAPER-NOTES 4): nominal inversion of Eq. 7 with back-EMF.
+
+    f_u: () command force [N]; y_meas: () [m]; v_meas: () [m/s]; i_model: () nominal coil current
+    at the period start [A]. Returns (u [V] (f_u [N] when 'none'), i_des [A], the nominal current
+    at the period end).
+    """
+    phi = cfg.a_hat - cfg.b_hat * (jnp.cosh(cfg.k_hat * y_meas) - 1.0)  # Eq. 8, nominal
+    i_des = f_u / phi
+    if cfg.force_to_voltage == "deadbeat":
+        # u held over the period brings the nominal current from i_model to i_des (exact ZOH of Eq. 7).
+        a = consts.elec_a
+        u = phi * v_meas + cfg.R * (i_des - a * i_model) / (1.0 - a)
+    elif cfg.force_to_voltage == "static":
+        u = cfg.R * i_des + phi * v_meas
+    else:
+        u = f_u
+    return u, i_des
+
+
 def controller_step(gains: Gains, consts: Constants, cfg: ControllerConfig,
                     state: ControllerState, y_meas, ref: RefSample):
     """One control period (Section 5.4, Steps 1-6).
@@ -273,17 +293,7 @@ def controller_step(gains: Gains, consts: Constants, cfg: ControllerConfig,
     comp = gains.K_star * delta_hat if cfg.compensation else 0.0
     f_u = f_u_star + cfg.m * (-gains.p4 * e - gains.p5 * de) - f0(cfg, e, de) - comp - cfg.m * state.f_q  # Eq. 33
 
-    # Force to voltage (PAPER-NOTES 4): nominal inversion of Eq. 7 with back-EMF.
-    phi = cfg.a_hat - cfg.b_hat * (jnp.cosh(cfg.k_hat * y_meas) - 1.0)  # Eq. 8, nominal
-    i_des = f_u / phi
-    if cfg.force_to_voltage == "deadbeat":
-        # u held over the period brings the nominal current from i_model to i_des (exact ZOH of Eq. 7).
-        a = consts.elec_a
-        u = phi * v_meas + cfg.R * (i_des - a * state.i_model) / (1.0 - a)
-    elif cfg.force_to_voltage == "static":
-        u = cfg.R * i_des + phi * v_meas
-    else:
-        u = f_u
+    u, i_des = force_to_voltage(cfg, consts, f_u, y_meas, v_meas, state.i_model)
 
     # Observer update over the period with f_u held (Eq. 20, 23-25), forward Euler.
     ey, ev = y_meas - obs.y_hat, v_meas - obs.v_hat
