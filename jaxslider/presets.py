@@ -31,18 +31,23 @@ class Preset(NamedTuple):
     config: SimConfig
 
 
+def magnetic_w_scale(magnetics: str = "calibrated") -> float:
+    """Prefactor of Eq. 9 [m/H]: 'calibrated' (dW'/dy(0) = MAGNETIC_STIFFNESS) or 'literal' (Table 1)."""
+    t = TABLE1
+    if magnetics == "calibrated":
+        return w_scale_calibrated(MAGNETIC_STIFFNESS, t["a_hat"], t["b_hat"], t["k_hat"], t["l_y"])
+    if magnetics == "literal":
+        return w_scale_literal(t["L_x"], t["L_z"], t["mu0"], t["mu_f"])
+    raise ValueError(f"magnetics = '{magnetics}' is unknown (allowed: calibrated, literal)")
+
+
 def plant_params(magnetics: str = "calibrated", **overrides) -> PlantParams:
     """Table 1 plant with all beyond-paper effects off; `overrides` set any field by name.
 
     magnetics: 'calibrated' (W' stiffness at 0 = MAGNETIC_STIFFNESS) or 'literal' (Eq. 9 as printed).
     """
     t = TABLE1
-    if magnetics == "calibrated":
-        w = w_scale_calibrated(MAGNETIC_STIFFNESS, t["a_hat"], t["b_hat"], t["k_hat"], t["l_y"])
-    elif magnetics == "literal":
-        w = w_scale_literal(t["L_x"], t["L_z"], t["mu0"], t["mu_f"])
-    else:
-        raise ValueError(f"magnetics = '{magnetics}' is unknown (allowed: calibrated, literal)")
+    w = magnetic_w_scale(magnetics)
     values = dict(m=t["m"], c=t["c"], R=t["R"], L=t["L"], a_hat=t["a_hat"], b_hat=t["b_hat"], k_hat=t["k_hat"],
                   l_y=t["l_y"], w_scale=w, k_spring=t["k"], ripple_amp=0.0, ripple_pitch=0.01, ripple_phase=0.0,
                   coulomb=0.0, coulomb_v=1e-4, dist_const=0.0, dist_amp=0.0, dist_freq=0.0, u_max=math.inf,

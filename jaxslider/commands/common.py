@@ -23,6 +23,8 @@ def add_setup_args(p: argparse.ArgumentParser, default_preset: str = "paper") ->
                    help="override a gain (K1=0), a plant parameter (plant.m=0.08), a controller setting "
                         "(controller.differentiator=filtered, shape.adapt_gamma=true) or a run setting "
                         "(sim.n_substeps=8); repeatable")
+    p.add_argument("--magnetics", choices=("calibrated", "literal"),
+                   help="scale of W' (Eq. 9): 'calibrated' stiffness k at y = 0 (default) or 'literal' Table 1 (PAPER-NOTES 2)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated time [s]")
     p.add_argument("--dt", type=float, metavar="S", help="control period [s]")
     p.add_argument("--y0", type=float, metavar="M", help="initial position offset from r(0) [m]")
@@ -114,6 +116,9 @@ def setup_from_args(args) -> Preset:
         from ..gainsfile import read_gains_file  # the export issue's strict loader
         gf = read_gains_file(args.gains)
         preset = preset._replace(gains=gf.gains, config=dataclasses.replace(preset.config, controller=gf.controller))
+    if getattr(args, "magnetics", None):
+        from ..presets import magnetic_w_scale
+        preset = preset._replace(plant=preset.plant._replace(w_scale=jnp.asarray(magnetic_w_scale(args.magnetics))))
     preset = apply_overrides(preset, args.overrides)
     gains, plant, cfg = preset
     changes = {}
