@@ -19,6 +19,7 @@ def atomic_write(path, write, binary: bool = False) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, _target_mode(path))  # mkstemp makes 0600; a written file gets the usual mode
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -26,3 +27,12 @@ def atomic_write(path, write, binary: bool = False) -> None:
         except FileNotFoundError:
             pass
         raise
+
+
+def _target_mode(path: str) -> int:
+    try:
+        return os.stat(path).st_mode & 0o777
+    except FileNotFoundError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
