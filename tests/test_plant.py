@@ -1,0 +1,164 @@
+"""The stage (jaxslider/plant.py, Eq. 6-9) against scipy's solve_ivp of the same ODE written here
+in numpy, RK4's convergence order, the W' calibration and the sensor model."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import jaxslider  # noqa: F401  (enables float64)
+from jaxslider import presets
+from jaxslider.plant import magnetic_force, measure, rk4_period
+
+# Ripple, smooth Coulomb friction and disturbance on. coulomb_v = 1e-2 m/s keeps the tanh's
+# transition (crossed in ~1 ms at the accelerations below) resolved by the 25 us RK4 step, as the
+# tolerance argument below assumes; a sharper tanh needs more substeps, not a looser tolerance.
+EXTRAS = dict(ripple_amp=2e-3, ripple_pitch=5e-3, ripple_phase=0.3, coulomb=5e-3, coulomb_v=1e-2,
+              dist_const=1e-3, dist_amp=2e-3, dist_freq=50.0)
+PLANTS = {"table1": presets.plant_params(), "extras": presets.plant_params(**EXTRAS)}
+
+
+def numpy_rhs(pp, u_of_t):
+    """Eq. 6-9 plus the documented extra forces, written independently of the package."""
+    P = {k: float(v) for k, v in pp._asdict().items()}
+    m, c, R, L = P["m"], P["c"], P["R"], P["L"]
+    a, b, k, ly, w = P["a_hat"], P["b_hat"], P["k_hat"], P["l_y"], P["w_scale"]
+
+    def f(t, x):
+        y, v, i = x
+        phi = a - b * (math.cosh(k * y) - 1.0)  # Eq. 8
+        Wp = w * (-b * b * math.sinh(k * ly) * math.sinh(2 * k * y)
+                  + 4 * (a * b + b * b) * math.sinh(k * ly / 2) * math.sinh(k * y))  # Eq. 9
+        ext = (P["ripple_amp"] * math.sin(2 * math.pi * y / P["ripple_pitch"] + P["ripple_phase"])
+               - P["coulomb"] * math.tanh(v / P["coulomb_v"])
+               + P["dist_const"] + P["dist_amp"] * math.sin(2 * math.pi * P["dist_freq"] * t))
+        return [v, (-c * v + phi * i - Wp + ext) / m, (-R * i - phi * v + u_of_t(t)) / L]  # Eq. 6, 7
+    return f
+
+
+DT, NSUB = 1e-4, 4
+
+
+@jax.jit
+def _periods(p, x0, us):
+    """Repeated rk4_period calls, one per control period, with us[k] held over period k."""
+    ts = jnp.arange(us.shape[0]) * DT
+
+    def body(x, tu):
+        x1 = rk4_period(p, tu[0], x, tu[1], DT, NSUB)
+        return x1, x1
+    return jax.lax.scan(body, x0, jnp.stack([ts, us], axis=1))[1]
+
+
+X0 = np.array([2e-4, 0.0, 0.0])
+# RK4 with h = 2.5e-5 s against the fastest time constants (L/R = 1.6 ms, m R / Phi^2 = 1.3 ms):
+# h/tau ~ 0.02, global error ~ (h/tau)^4 ~ 1e-7 times a small constant; observed ~1e-9 of each
+# signal's range, so 1e-8 of the range is the tolerance.
+RTOL_RANGE = 1e-8
+
+
+@pytest.mark.parametrize("name", list(PLANTS))
+def test_held_voltage_matches_solve_ivp(name):
+    p = PLANTS[name]
+    n, u = 500, 0.5
+    xs = np.asarray(_periods(p, jnp.asarray(X0), jnp.full(n, u)))
+    sol = solve_ivp(numpy_rhs(p, lambda t: u), (0.0, n * DT), X0, method="DOP853", rtol=1e-12, atol=1e-16,
+                    t_eval=np.arange(1, n + 1) * DT)
+    assert sol.success
+    ref = sol.y.T
+    scale = np.abs(ref).max(axis=0)
+    np.testing.assert_array_less(np.abs(xs - ref).max(axis=0), RTOL_RANGE * scale)
+    assert ref[-1, 0] - X0[0] > 5e-4  # it really moved (terminal speed ~ u / Phi ~ 16 mm/s)
+
+
+@pytest.mark.parametrize("name", list(PLANTS))
+def test_sine_voltage_held_per_period_matches_solve_ivp(name):
+    p = PLANTS[name]
+    n = 200
+    us = 2.0 * np.sin(2 * np.pi * 100.0 * np.arange(n) * DT)  # 100 Hz, sampled at period starts
+    xs = np.asarray(_periods(p, jnp.asarray(X0), jnp.asarray(us)))
+    ref, x = [], X0.copy()
+    for k in range(n):  # zero-order hold: a fresh integration per period with u constant
+        sol = solve_ivp(numpy_rhs(p, lambda t, uk=us[k]: uk), (k * DT, (k + 1) * DT), x, method="DOP853",
+                        rtol=1e-12, atol=1e-16)
+        assert sol.success
+        x = sol.y[:, -1]
+        ref.append(x)
+    ref = np.array(ref)
+    scale = np.abs(ref).max(axis=0)
+    np.testing.assert_array_less(np.abs(xs - ref).max(axis=0), RTOL_RANGE * scale)
+    assert np.ptp(ref[:, 1]) > 0 and ref[:, 1].min() < 0 < ref[:, 1].max()  # velocity reverses
+
+
+def test_rk4_fourth_order_convergence():
+    p = PLANTS["extras"]
+    u, T_end = 5.0, 0.02  # 5 V: y reaches ~3 mm, where cosh/sinh nonlinearity matters
+    x0 = np.zeros(3)
+
+    @jax.jit
+    def run(x0, h, nsteps):
+        return jax.lax.fori_loop(0, nsteps, lambda j, x: rk4_period(p, j * h, x, u, h, 1), x0)
+
+    sol = solve_ivp(numpy_rhs(p, lambda t: u), (0.0, T_end), x0, method="DOP853", rtol=1e-13, atol=1e-18)
+    ref = sol.y[:, -1]
+    ns = [100, 200, 400, 800]
+    hs = np.array([T_end / n for n in ns])
+    errs = np.array([np.max(np.abs(np.asarray(run(jnp.asarray(x0), h, n)) - ref) / np.abs(ref))
+                     for h, n in zip(hs, ns)])
+    slope = np.polyfit(np.log(hs), np.log(errs), 1)[0]
+    assert 3.7 <= slope <= 4.3, (slope, errs)
+    assert errs[-1] > 1e3 * 1e-13  # still far above the reference's own error
+
+
+def _fd(f, h=1e-7):
+    return (f(h) - f(-h)) / (2 * h)
+
+
+def test_calibrated_magnetic_stiffness():
+    p = presets.plant_params()
+    k = _fd(lambda y: float(magnetic_force(p, jnp.asarray(y))))
+    assert k == pytest.approx(presets.MAGNETIC_STIFFNESS, rel=1e-6)
+    assert presets.MAGNETIC_STIFFNESS == 2.5  # Table 1 k, which the nominal f0 uses
+
+
+def test_literal_magnetic_stiffness():
+    # Eq. 9 as printed with Table 1 (PAPER-NOTES 2, 8), computed here from the raw numbers.
+    Lx, Lz, ly, mu0, muf = 0.01, 0.05, 0.05, 4 * math.pi * 1e-5, 6.3e-3
+    a, b, kk = 31.7, 12.0, 100.0
+    pref = Lx * Lz * (mu0 - muf) / (2 * mu0 * muf)
+    slope = -2 * kk * b * b * math.sinh(kk * ly) + 4 * kk * (a * b + b * b) * math.sinh(kk * ly / 2)
+    expected = pref * slope
+    p = presets.plant_params("literal")
+    k = _fd(lambda y: float(magnetic_force(p, jnp.asarray(y))))
+    assert k == pytest.approx(expected, rel=1e-6)
+    assert k == pytest.approx(1.7e6, rel=0.02)  # ~1.7e6 N/m against k = 2.5 N/m
+
+
+def test_measure_quantisation():
+    q = 1e-9
+    p = presets.plant_params(quantum=q)
+    ys = np.random.default_rng(0).uniform(-3e-3, 3e-3, 2000)
+    ym = np.asarray(jax.vmap(lambda y: measure(p, y, 0.0))(jnp.asarray(ys)))
+    steps = ym / q
+    np.testing.assert_allclose(steps, np.round(steps), rtol=0, atol=1e-6)  # multiples of q
+    assert np.all(np.abs(ym - ys) <= 0.5 * q * (1 + 1e-6))  # nearest multiple
+    assert np.all(np.asarray(jax.vmap(lambda y: measure(presets.plant_params(), y, 0.7))(jnp.asarray(ys))) == ys)
+
+
+def test_measure_noise_std():
+    std, n = 3e-9, 100_000
+    p = presets.plant_params(noise_std=std)
+    z = np.random.default_rng(1).standard_normal(n)
+    ym = np.asarray(jax.vmap(lambda zz: measure(p, jnp.asarray(1e-3), zz))(jnp.asarray(z)))
+    s = np.std(ym - 1e-3)
+    assert abs(s - std) <= 4 * std / math.sqrt(2 * n)  # se of a normal sample std
+    assert abs(np.mean(ym - 1e-3)) <= 4 * std / math.sqrt(n)
+
+
+@pytest.mark.parametrize("quantum,noise_std", [(0.0, 0.0), (1e-9, 0.0), (1e-9, 2e-9), (1e-6, 0.0)])
+def test_measure_gradient_straight_through(quantum, noise_std):
+    p = presets.plant_params(quantum=quantum, noise_std=noise_std)
+    for y in (0.0, 1.234567e-3, -7.7e-7):
+        assert float(jax.grad(lambda yy: measure(p, yy, 0.3))(jnp.asarray(y))) == 1.0
