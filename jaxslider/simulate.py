@@ -215,4 +215,6 @@ def simulate(gains: Gains, plant: PlantParams, config: SimConfig, key=None) -> T
         key = jax.random.PRNGKey(0)
     if float(plant.delay) > config.max_delay:
         raise ValueError(f"plant delay = {float(plant.delay):g} periods exceeds config max_delay = {config.max_delay}")
+    # Same dtype for every leaf (a Python float or a weak-typed array would compile again).
+    gains, plant = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), (gains, plant))
     return check_trajectory(_rollout_jit(gains, plant, config, key), config.controller.dt)
