@@ -1,0 +1,213 @@
+"""`jaxslider robustness`: Monte Carlo study of several controllers on the same plant realizations."""
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import math
+import sys
+import time
+
+from .common import add_setup_args, setup_from_args
+
+CONFIGURATIONS = {
+    "paper": "Table 1 gains, the preset's controller",
+    "tuned": "gains and controller of the --gains file",
+    "nocomp": "paper without compensation (K* Delta_hat off)",
+    "gaussian": "paper with a Gaussian kernel: gamma0 = 2, no shape adaptation",
+    "adaptive": "paper with the generalized Gaussian kernel: sigma and gamma adapted (Section 5.3)",
+    "pid": "PID with acceleration feedforward (baseline.py), same differentiator and force-to-voltage",
+}
+DEFAULT_COMPARE = "paper,nocomp,gaussian,adaptive,pid"
+
+
+class _Error(ValueError):
+    pass
+
+
+def _int_option(name: str, raw, low: int) -> int:
+    try:
+        v = int(raw)
+    except (TypeError, ValueError):
+        raise _Error(f"{name} '{raw}' is not an integer") from None
+    if v < low:
+        raise _Error(f"{name} = {v} must be >= {low}")
+    return v
+
+
+def register(sub):
+    p = sub.add_parser("robustness", help="Monte Carlo robustness study over plant uncertainty",
+                       description=__doc__.splitlines()[0])
+    add_setup_args(p, default_preset="realistic")
+    p.add_argument("--spec", metavar="FILE", help="uncertainty spec (JSON, or TOML if .toml); default: the preset's")
+    p.add_argument("--sampling", choices=("random", "lhs", "sobol"), help="sampling method (default: the spec's, random)")
+    p.add_argument("--realizations", default="256", metavar="N",
+                   help="plant realizations (default %(default)s)")
+    p.add_argument("--devices", default="1", metavar="N",
+                   help="devices to shard realizations over (default %(default)s)")
+    p.add_argument("--chunk", default="32", metavar="N",
+                   help="realizations per device per compiled call (default %(default)s)")
+    p.add_argument("--compare", default=None, metavar="LIST",
+                   help=f"configurations, comma separated, from {', '.join(CONFIGURATIONS)} "
+                        f"(default {DEFAULT_COMPARE}, with tuned first when --gains is given)")
+    p.add_argument("--pid-gains", metavar="FILE", help='PID gains JSON {"kp":..,"ki":..,"kd":..} (default: PID_DEFAULT_GAINS)')
+    p.add_argument("--bound", default="1e-3", metavar="M",
+                   help="|y - r| above this counts as diverged [m] (default %(default)g)")
+    p.add_argument("--out", required=True, metavar="FILE.json", help="report (JSON)")
+    p.add_argument("--plot", metavar="FILE.png", help="CDF, error envelope and sensitivity figure")
+    p.add_argument("--samples", metavar="FILE.npz", help="also save per-realization parameters and metrics")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--coordinator", metavar="HOST:PORT", help="multi-host: jax.distributed coordinator address")
+    p.add_argument("--num-processes", metavar="N", help="multi-host: process count")
+    p.add_argument("--process-id", metavar="I", help="multi-host: this process's index")
+    p.set_defaults(func=run)
+
+
+def _configurations(args, preset, names):
+    from ..baseline import PID_DEFAULT_GAINS, read_pid_gains, validate_pid_gains
+    from ..gains import replace_gain
+    from ..robustness import Configuration
+    gains, plant, cfg = preset
+    ctrl = cfg.controller
+    shape = ctrl.shape
+    out = []
+    for name in names:
+        if name == "paper":
+            out.append(Configuration(name, CONFIGURATIONS[name], gains, cfg))
+        elif name == "tuned":
+            from ..gainsfile import read_gains_file
+            gf = read_gains_file(args.gains)
+            out.append(Configuration(name, f"{CONFIGURATIONS[name]} ({args.gains})", gf.gains,
+                                     dataclasses.replace(cfg, controller=gf.controller)))
+        elif name == "nocomp":
+            out.append(Configuration(name, CONFIGURATIONS[name], gains,
+                                     dataclasses.replace(cfg, controller=dataclasses.replace(ctrl, compensation=False))))
+        elif name == "gaussian":
+            c = dataclasses.replace(ctrl, shape=shape._replace(adapt_sigma=False, adapt_gamma=False))
+            out.append(Configuration(name, CONFIGURATIONS[name], replace_gain(gains, "gamma0", 2.0),
+                                     dataclasses.replace(cfg, controller=c)))
+        elif name == "adaptive":
+            c = dataclasses.replace(ctrl, shape=shape._replace(adapt_sigma=True, adapt_gamma=True))
+            out.append(Configuration(name, CONFIGURATIONS[name], gains, dataclasses.replace(cfg, controller=c)))
+        elif name == "pid":
+            pg = read_pid_gains(args.pid_gains) if args.pid_gains else validate_pid_gains(PID_DEFAULT_GAINS)
+            label = CONFIGURATIONS[name] + (f" ({args.pid_gains})" if args.pid_gains else " (PID_DEFAULT_GAINS)")
+            out.append(Configuration(name, label, pg, dataclasses.replace(cfg, law="pid")))
+    return out
+
+
+def _parse_compare(args) -> list[str]:
+    raw = args.compare if args.compare is not None else (("tuned," if args.gains else "") + DEFAULT_COMPARE)
+    names = [x.strip() for x in raw.split(",") if x.strip()]
+    if not names:
+        raise _Error("--compare: empty list")
+    for n in names:
+        if n not in CONFIGURATIONS:
+            raise _Error(f"--compare: unknown configuration '{n}' (allowed: {', '.join(CONFIGURATIONS)})")
+    if len(set(names)) != len(names):
+        raise _Error(f"--compare: '{next(n for n in names if names.count(n) > 1)}' is listed twice")
+    if "tuned" in names and not args.gains:
+        raise _Error("--compare tuned needs --gains FILE")
+    return names
+
+
+def _finite_or_none(obj):
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_none(v) for v in obj]
+    return obj
+
+
+def run(args) -> int:
+    for path, ext in ((args.out, ".json"), (args.plot, ".png"), (args.samples, ".npz")):
+        if path and not path.endswith(ext):
+            raise _Error(f"{path}: must end in {ext}")
+    args.realizations = _int_option("--realizations", args.realizations, 1)
+    args.devices = _int_option("--devices", args.devices, 1)
+    args.chunk = _int_option("--chunk", args.chunk, 1)
+    try:
+        args.bound = float(args.bound)
+    except ValueError:
+        raise _Error(f"--bound '{args.bound}' is not a number") from None
+    if not (math.isfinite(args.bound) and args.bound > 0):
+        raise _Error(f"--bound = {args.bound} must be finite and > 0 [m]")
+    if args.num_processes is not None:
+        args.num_processes = _int_option("--num-processes", args.num_processes, 1)
+    if args.process_id is not None:
+        args.process_id = _int_option("--process-id", args.process_id, 0)
+    multi = (args.coordinator, args.num_processes, args.process_id)
+    if any(v is not None for v in multi) and not all(v is not None for v in multi):
+        raise _Error("multi-host needs all of --coordinator, --num-processes and --process-id")
+    if args.coordinator:
+        import jax
+        jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes,
+                                   process_id=args.process_id)
+    import jax
+
+    from ..atomic import atomic_write
+    from ..robustness import StudyConfig, run_study, study_keys
+    from ..uncertainty import default_spec, load_spec, sample_values
+
+    names = _parse_compare(args)
+    base_args = copy.copy(args)
+    base_args.gains = None  # 'paper' keeps the preset's gains; 'tuned' reads the file itself
+    preset = setup_from_args(base_args)
+    spec = load_spec(args.spec) if args.spec else default_spec(args.preset)
+    if args.devices > len(jax.devices()):
+        hint = ("; on CPU start with XLA_FLAGS=--xla_force_host_platform_device_count=N"
+                if jax.devices()[0].platform == "cpu" else "")
+        raise _Error(f"--devices {args.devices}: only {len(jax.devices())} device(s) visible{hint}")
+    configs = _configurations(args, preset, names)
+    sampled = sample_values(spec, preset.plant, study_keys(args.seed)[0], args.realizations, args.sampling)
+    study = StudyConfig(error_bound=args.bound)
+    main = jax.process_index() == 0
+    log = (lambda s: print(s, file=sys.stderr)) if main else None
+    cfg = preset.config
+    if main:
+        print(f"robustness: preset {args.preset}, {args.realizations} realizations x {len(configs)} configurations, "
+              f"{cfg.duration:g} s at {cfg.controller.dt:g} s, {args.devices} device(s), chunk {args.chunk}",
+              file=sys.stderr)
+    t0 = time.perf_counter()
+    report, raw = run_study(configs, preset.plant, spec, args.realizations, args.seed, study=study, chunk=args.chunk,
+                            n_devices=args.devices, method=args.sampling, progress=main and not args.no_progress,
+                            log=log, sampled=sampled)
+    report = {"preset": args.preset, "overrides": list(args.overrides), "gains_file": args.gains,
+              "spec_file": args.spec, **report}
+    report = _finite_or_none(report)
+    if not main:
+        return 0
+    text = json.dumps(report, indent=1, allow_nan=False)
+    atomic_write(args.out, lambda f: f.write(text + "\n"))
+    _print_table(report)
+    print(f"wrote {args.out} ({time.perf_counter() - t0:.1f} s)")
+    if args.samples:
+        import numpy as np
+        arrays = {f"param_{k}": np.asarray(v) for k, v in raw["plants"].items()}
+        for cname, m in raw["metrics"].items():
+            arrays.update({f"{cname}_{k}": np.asarray(v) for k, v in m.items()})
+        atomic_write(args.samples, lambda f: np.savez(f, **arrays), binary=True)
+        print(f"wrote {args.samples}")
+    if args.plot:
+        from ..robustness_plots import figure
+        atomic_write(args.plot, lambda f: figure(report, f, title=f"jaxslider robustness --preset {args.preset}"),
+                     binary=True)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def _fmt(v, scale=1.0):
+    return "-" if v is None else f"{v * scale:.3g}"
+
+
+def _print_table(report) -> None:
+    print(f"{'configuration':<11}{'RMS mean':>10}{'p50':>9}{'p95':>9}{'p99':>9}{'worst':>9}"
+          f"{'max|e| p99':>11}{'max|u| p99':>11}{'sat':>7}{'div':>7}   (nm, V, fractions)")
+    for name, c in report["configurations"].items():
+        r, e, u = c["tracking_rms"], c["max_abs_error"], c["max_abs_voltage"]
+        print(f"{name:<11}{_fmt(r['mean'], 1e9):>10}{_fmt(r['p50'], 1e9):>9}{_fmt(r['p95'], 1e9):>9}"
+              f"{_fmt(r['p99'], 1e9):>9}{_fmt(r['max'], 1e9):>9}{_fmt(e['p99'], 1e9):>11}{_fmt(u['p99']):>11}"
+              f"{c['saturated_fraction']:>7.3f}{c['diverged_fraction']:>7.3f}")
