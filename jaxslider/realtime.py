@@ -1,0 +1,471 @@
+"""The real loop in numpy: the law of `controller.controller_step`, one control period per call.
+
+This file is stand-alone: it imports only the standard library, numpy and scipy (never jax and
+never the rest of the package), so it can be copied to the machine that runs the stage:
+
+    ctrl = Controller.from_json("gains.json")   # a jaxslider.gains/1 file
+    ctrl.reset()
+    while running:                               # once per control period dt
+        u = ctrl.step(y_measured)                # [m] -> coil voltage [V]
+
+The controller generates its reference r(t_k), t_k = k dt, from the file's reference section.
+Per step it allocates no arrays: the 100-centre kernel works in preallocated buffers (``out=``).
+After each step the other signals of `controller.ControlOutput` are attributes (f_u, f_u_star,
+delta_hat, s, ds, y_star, e, sigma, gamma).
+
+``python realtime.py gains.json [--steps N]`` prints the measured time per step (`step_time`).
+Equation numbers refer to the paper; the arithmetic follows controller.py operation by
+operation so that the outputs agree with the JAX simulation to rounding.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import scipy.linalg
+from scipy.special import digamma, gammaln
+
+SCHEMA = "jaxslider.gains/1"
+
+
+class RealtimeConfigError(ValueError):
+    """The gains file cannot drive the real loop (one-line message naming the field)."""
+
+
+# --------------------------------------------------------------------------------------------
+# Reading the file (light checks; `jaxslider validate FILE` is the full, strict check)
+
+def _refuse_constant(name):
+    raise RealtimeConfigError(f"non-finite number {name} is not allowed in a gains file")
+
+
+def _no_duplicates(pairs):
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise RealtimeConfigError(f"key '{k}' appears twice in one object")
+        out[k] = v
+    return out
+
+
+def load_json(path) -> dict:
+    """Parse a gains file: NaN/Infinity literals and duplicate keys refused, schema checked."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            obj = json.load(f, parse_constant=_refuse_constant, object_pairs_hook=_no_duplicates)
+    except json.JSONDecodeError as exc:
+        raise RealtimeConfigError(f"{path}: not valid JSON: {exc}") from None
+    if not isinstance(obj, dict) or obj.get("schema") != SCHEMA:
+        got = obj.get("schema") if isinstance(obj, dict) else None
+        raise RealtimeConfigError(f"schema = {got!r} is not supported (expected '{SCHEMA}')")
+    return obj
+
+
+def _get(d, dotted):
+    cur = d
+    for part in dotted.split("."):
+        if not isinstance(cur, dict) or part not in cur:
+            raise RealtimeConfigError(f"{dotted} is missing")
+        cur = cur[part]
+    return cur
+
+
+def _num(d, dotted) -> float:
+    v = _get(d, dotted)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise RealtimeConfigError(f"{dotted} = {v!r} must be a finite number")
+    return float(v)
+
+
+def _str(d, dotted, allowed) -> str:
+    v = _get(d, dotted)
+    if v not in allowed:
+        raise RealtimeConfigError(f"{dotted} = {v!r} is unknown (allowed: {', '.join(allowed)})")
+    return v
+
+
+def _bool(d, dotted) -> bool:
+    v = _get(d, dotted)
+    if not isinstance(v, bool):
+        raise RealtimeConfigError(f"{dotted} = {v!r} must be true or false")
+    return v
+
+
+GAIN_NAMES = ("p1", "p2", "p3", "p4", "p5", "K1", "K2", "gamma1", "gamma2", "K_star", "Delta_bar",
+              "G1", "G2", "p_y", "p_eps", "sigma", "gamma0", "eta_gamma", "omega_f")
+
+
+# --------------------------------------------------------------------------------------------
+# Special functions and helpers (same formulas as kernel.py / controller.py)
+
+def kurtosis(gamma: float) -> float:
+    """K(gamma) = Gamma(5/g) Gamma(1/g) / Gamma(3/g)^2 (Eq. 40)."""
+    u = 1.0 / gamma
+    return math.exp(float(gammaln(5 * u)) + float(gammaln(u)) - 2 * float(gammaln(3 * u)))
+
+
+def dkurtosis_dinvgamma(gamma: float) -> float:
+    """dK/d(1/gamma) (the denominator of Eq. 42)."""
+    u = 1.0 / gamma
+    return kurtosis(gamma) * (5 * float(digamma(5 * u)) + float(digamma(u)) - 6 * float(digamma(3 * u)))
+
+
+def shape_factor(gamma: float) -> float:
+    """g(gamma) = sqrt(Gamma(3/g) / Gamma(1/g)) (Eq. 16)."""
+    return math.exp(0.5 * (float(gammaln(3.0 / gamma)) - float(gammaln(1.0 / gamma))))
+
+
+def signed_power(x: float, p: float) -> float:
+    """sign(x) |x|^p, 0 at 0 (controller.signed_power)."""
+    if x == 0:
+        return 0.0
+    return math.copysign(1.0, x) * math.exp(p * math.log(abs(x)))
+
+
+def ipow(x: float, n: int) -> float:
+    """x**n for integer n >= 1 by the same repeated squaring as jax.lax.integer_pow."""
+    acc = None
+    while n > 0:
+        if n & 1:
+            acc = x if acc is None else acc * x
+        n >>= 1
+        if n > 0:
+            x = x * x
+    return acc
+
+
+def ideal_model_matrices(m, c, k, dt):
+    """Exact ZOH of m y'' = -c y' - k y + f (controller.ideal_model_matrices)."""
+    A = np.array([[0.0, 1.0, 0.0], [-k / m, -c / m, 1.0 / m], [0.0, 0.0, 0.0]])
+    E = scipy.linalg.expm(A * dt)
+    return E[:2, :2].copy(), E[:2, 2].copy()
+
+
+def filter_matrices(w, dt):
+    """Exact ZOH of the 3rd-order state-variable differentiator (controller.filter_matrices)."""
+    A = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [-w**3, -3 * w**2, -3 * w, w**3], [0.0, 0.0, 0.0, 0.0]])
+    E = scipy.linalg.expm(A * dt)
+    return E[:3, :3].copy(), E[:3, 3].copy()
+
+
+class ReferenceGen:
+    """r, r', r'' of reference.Reference at period k (t = k dt), as floats.
+
+    The phase of 'paper' and 'sine' is k (omega dt): the phase advance per period times the
+    period count (the XLA-compiled simulation evaluates omega (k dt) in this form too)."""
+
+    def __init__(self, ref: dict, dt: float):
+        self.kind = ref["kind"]
+        for name in ("amplitude", "freq", "offset", "distance", "move_time", "start"):
+            setattr(self, name, float(ref[name]))
+        A, w, T = self.amplitude, 2 * math.pi * self.freq, self.move_time
+        self.w = w
+        self.wdt = w * dt  # phase advance per period [rad]
+        self.Aw, self.Aw2 = A * w, A * w**2
+        self.end = self.start + T
+        self.T2 = T**2
+
+    def __call__(self, k: int, t: float):
+        if self.kind == "paper":  # Eq. 45
+            ph = self.wdt * k
+            return self.offset + self.amplitude * (1 - math.cos(ph)), self.Aw * math.sin(ph), self.Aw2 * math.cos(ph)
+        if self.kind == "sine":
+            ph = self.wdt * k
+            return self.offset + self.amplitude * math.sin(ph), self.Aw * math.cos(ph), -self.Aw2 * math.sin(ph)
+        T, D = self.move_time, self.distance
+        s = min(max((t - self.start) / T, 0.0), 1.0)
+        p = 35 * ipow(s, 4) - 84 * ipow(s, 5) + 70 * ipow(s, 6) - 20 * ipow(s, 7)
+        if not (t > self.start and t < self.end):
+            return self.offset + D * p, 0.0, 0.0
+        dp = 140 * ipow(s, 3) - 420 * ipow(s, 4) + 420 * ipow(s, 5) - 140 * ipow(s, 6)
+        ddp = 420 * ipow(s, 2) - 1680 * ipow(s, 3) + 2100 * ipow(s, 4) - 840 * ipow(s, 5)
+        return self.offset + D * p, D * dp / T, D * ddp / self.T2
+
+
+# --------------------------------------------------------------------------------------------
+# The controller
+
+class Controller:
+    """controller.controller_step in numpy. Build with `from_json(path)` or `from_dict(obj)`."""
+
+    def __init__(self, obj: dict):
+        if obj.get("schema") != SCHEMA:
+            raise RealtimeConfigError(f"schema = {obj.get('schema')!r} is not supported (expected '{SCHEMA}')")
+        self.g = {n: _num(obj, f"gains.{n}") for n in GAIN_NAMES}
+        C = "controller."
+        self.dt = _num(obj, C + "dt")
+        self.m, self.c, self.k = (_num(obj, C + "nominal_model." + n) for n in ("m", "c", "k"))
+        fv = C + "force_to_voltage."
+        self.f2v = _str(obj, fv + "mode", ("deadbeat", "static", "none"))
+        self.R, self.L, self.a_hat, self.b_hat, self.k_hat = (_num(obj, fv + n) for n in ("R", "L", "a_hat", "b_hat", "k_hat"))
+        self.differentiator = _str(obj, C + "differentiator", ("difference", "filtered"))
+        self.compensation = _bool(obj, C + "compensation")
+        self.surface = _str(obj, C + "surface", ("consistent", "literal"))
+        self.ideal_init = _str(obj, C + "ideal_init", ("reference", "plant"))
+        kn = C + "kernel."
+        off, scl = _get(obj, kn + "state_offset"), _get(obj, kn + "state_scale")
+        if not (isinstance(off, list) and len(off) == 2 and isinstance(scl, list) and len(scl) == 2):
+            raise RealtimeConfigError(f"{kn}state_offset and state_scale must be lists of 2 numbers")
+        self.offset = tuple(float(x) for x in off)
+        self.scale = tuple(float(x) for x in scl)
+        self.eps_norm = _num(obj, kn + "eps_norm")
+        centres = np.asarray(_get(obj, kn + "centres"), dtype=np.float64)
+        if centres.ndim != 2 or centres.shape[1] != 2 or not np.all(np.isfinite(centres)):
+            raise RealtimeConfigError(f"{kn}centres must be a list of [y, v] pairs of finite numbers")
+        sh = C + "shape."
+        self.adapt_sigma, self.adapt_gamma = _bool(obj, sh + "adapt_sigma"), _bool(obj, sh + "adapt_gamma")
+        self.prior_count, self.min_rate = _num(obj, sh + "prior_count"), _num(obj, sh + "min_rate")
+        self.gamma_min, self.gamma_max = _num(obj, sh + "gamma_min"), _num(obj, sh + "gamma_max")
+        ref = _get(obj, C + "reference")
+        if not isinstance(ref, dict):
+            raise RealtimeConfigError(f"{C}reference must be an object")
+        _str(obj, C + "reference.kind", ("paper", "sine", "scurve"))
+        for n in ("amplitude", "freq", "offset", "distance", "move_time", "start"):
+            _num(obj, C + "reference." + n)
+        self.reference = ReferenceGen(ref, self.dt)
+
+        # derived once (controller.controller_constants)
+        self.n = centres.shape[0]
+        self.centres = centres
+        self._cy = np.ascontiguousarray(centres[:, 0])
+        self._cv = np.ascontiguousarray(centres[:, 1])
+        self.ideal_Ad, self.ideal_Bd = ideal_model_matrices(self.m, self.c, self.k, self.dt)
+        if self.differentiator == "filtered":
+            self.filt_Ad, self.filt_Bd = filter_matrices(self.g["omega_f"], self.dt)
+        else:
+            self.filt_Ad, self.filt_Bd = np.eye(3), np.zeros(3)
+        self._fA, self._fB = self.filt_Ad.tolist(), self.filt_Bd.tolist()
+        self._iA, self._iB = self.ideal_Ad.tolist(), self.ideal_Bd.tolist()
+        self.elec_a = math.exp(-self.R * self.dt / self.L)
+        self._half_t2 = 0.5 * self.dt**2
+        self.gfac0 = shape_factor(self.g["gamma0"])  # g(gamma0), Eq. 16
+        self.kurt0 = kurtosis(self.g["gamma0"])  # K(gamma0), Eq. 40
+        # preallocated state and work buffers
+        self.w = np.zeros(self.n)
+        self._kx = np.zeros(self.n)
+        self._b = np.zeros(self.n)
+        self.reset()
+
+    @classmethod
+    def from_json(cls, path) -> "Controller":
+        return cls(load_json(path))
+
+    @classmethod
+    def from_dict(cls, obj: dict) -> "Controller":
+        return cls(obj)
+
+    def reset(self) -> None:
+        """Back to the state of controller.controller_init (the next step is period 0)."""
+        g = self.g
+        self.k_count = 0
+        self.y_star = self.v_star = 0.0
+        self.y_hat = self.v_hat = 0.0
+        self.w.fill(0.0)
+        self._gfac, self._gamma_cached = self.gfac0, g["gamma0"]
+        # shape_init
+        self.sh_count = self.prior_count
+        self.sh_mean0 = self.sh_mean1 = 0.0
+        self.sh_m2 = g["sigma"] * g["sigma"]
+        self.sh_m4 = self.kurt0 * (self.sh_m2 * self.sh_m2)
+        self.sh_sigma, self.sh_gamma = g["sigma"], g["gamma0"]
+        self.diff_y = [0.0, 0.0, 0.0]
+        self.diff_e = [0.0, 0.0, 0.0]
+        self.s_prev = self.f_q = self.df_q = self.i_model = 0.0
+        # outputs of the last step
+        self.u = self.f_u = self.f_u_star = self.delta_hat = self.s = self.ds = 0.0
+        self.e = self.sigma = self.gamma = 0.0
+
+    def _differentiate(self, z, x, first):
+        if first:
+            z = [x, 0.0 * x, 0.0 * x]
+        if self.differentiator == "difference":
+            d1 = (x - z[0]) / self.dt
+            d2 = 0.0 if first else (d1 - z[1]) / self.dt
+            return [x, d1, d2]
+        A, B = self._fA, self._fB
+        return [A[i][0] * z[0] + A[i][1] * z[1] + A[i][2] * z[2] + B[i] * x for i in range(3)]
+
+    def _shape_update(self, x0, x1):
+        """kernel.shape_update (Section 5.3, Steps 2-6)."""
+        count = self.sh_count + 1.0
+        rate = max(1.0 / count, self.min_rate)
+        mean0 = self.sh_mean0 + rate * (x0 - self.sh_mean0)
+        mean1 = self.sh_mean1 + rate * (x1 - self.sh_mean1)
+        d0, d1 = x0 - mean0, x1 - mean1
+        d0s, d1s = d0 * d0, d1 * d1
+        m2 = self.sh_m2 + rate * ((d0s + d1s) / 2 - self.sh_m2)  # Eq. 38-39, m = 1
+        m4 = self.sh_m4 + rate * ((d0s * d0s + d1s * d1s) / 2 - self.sh_m4)  # m = 2
+        sigma = math.sqrt(m2) if self.adapt_sigma else self.sh_sigma
+        if self.adapt_gamma:
+            phi = m4 / (m2 * m2)  # Eq. 40
+            g = self.sh_gamma
+            inv_g = 1.0 / g + self.dt * self.g["eta_gamma"] * (phi - kurtosis(g)) / dkurtosis_dinvgamma(g)  # Eq. 42
+            inv_g = min(max(inv_g, 1.0 / self.gamma_max), 1.0 / self.gamma_min)
+            gamma = 1.0 / inv_g
+        else:
+            gamma = self.sh_gamma
+        self.sh_count, self.sh_mean0, self.sh_mean1, self.sh_m2, self.sh_m4 = count, mean0, mean1, m2, m4
+        self.sh_sigma, self.sh_gamma = sigma, gamma
+
+    def _kernel(self, x0, x1, sigma, gamma):
+        """kernel.generalized_gaussian into self._kx (no allocation)."""
+        if gamma != self._gamma_cached:
+            self._gfac, self._gamma_cached = shape_factor(gamma), gamma
+        r = self._gfac / sigma
+        kx, b = self._kx, self._b
+        np.subtract(x0, self._cy, out=kx)
+        np.multiply(kx, kx, out=kx)
+        np.subtract(x1, self._cv, out=b)
+        np.multiply(b, b, out=b)
+        np.add(kx, b, out=kx)  # ||x - x~||^2
+        np.multiply(kx, r * r, out=kx)  # q
+        if kx.min() > 0:
+            np.log(kx, out=kx)
+            np.multiply(kx, 0.5 * gamma, out=kx)
+            np.exp(kx, out=kx)  # q^(gamma/2)
+        else:  # the state sits exactly on a centre: q^(gamma/2) = 0 there
+            with np.errstate(divide="ignore"):
+                np.log(kx, out=kx)
+            np.multiply(kx, 0.5 * gamma, out=kx)
+            np.exp(kx, out=kx)
+        np.negative(kx, out=kx)
+        np.exp(kx, out=kx)  # Eq. 15
+        return kx
+
+    def f0(self, y, v):
+        return -self.c * v - self.k * y
+
+    def step(self, y_meas: float) -> float:
+        """One control period: measured position [m] -> coil voltage [V] (force [N] with mode 'none')."""
+        g = self.g
+        T = self.dt
+        y_meas = float(y_meas)
+        first = self.k_count == 0
+        r, dr, ddr = self.reference(self.k_count, self.k_count * T)
+        if first:
+            if self.ideal_init == "reference":
+                self.y_star, self.v_star = r, dr
+            else:
+                self.y_star, self.v_star = y_meas, 0.0
+        y_star, v_star = self.y_star, self.v_star
+
+        # Steps 1-2
+        diff_y = self._differentiate(self.diff_y, y_meas, first)
+        v_meas = diff_y[1]
+        e = y_meas - y_star  # Eq. 4
+        diff_e = self._differentiate(self.diff_e, e, first)
+        de, dde_meas = diff_e[1], diff_e[2]
+
+        # Step 3: kernel shape
+        x0 = (y_meas - self.offset[0]) / self.scale[0]
+        x1 = (v_meas - self.offset[1]) / self.scale[1]
+        self._shape_update(x0, x1)
+        sigma, gamma = self.sh_sigma, self.sh_gamma
+
+        # Step 4: estimate
+        kx = self._kernel(x0, x1, sigma, gamma)  # Eq. 14
+        delta_hat = float(np.dot(self.w, kx))  # Eq. 13
+
+        # Step 5: ideal model input
+        e_star = y_star - r
+        de_star = v_star - dr
+        f0s = self.f0(y_star, v_star)
+        f_u_star = self.m / g["p3"] * (-g["p1"] * e_star - g["p2"] * de_star) - f0s + self.m * ddr  # Eq. 32
+        a_star = (f0s + f_u_star) / self.m
+        dde_star = a_star - ddr
+
+        # Step 6: surface and control input
+        if self.surface == "consistent":
+            s = g["p1"] * e_star + g["p2"] * de_star + g["p3"] * dde_star + g["p4"] * e + g["p5"] * de + dde_meas
+        else:
+            s = g["p1"] * e + g["p2"] * de + g["p3"] * dde_meas + g["p4"] * e_star + g["p5"] * de_star + dde_star
+        ds = 0.0 if first else (s - self.s_prev) / T
+        ddf_q = g["K1"] * signed_power(s, g["gamma1"]) + (g["K2"] + g["Delta_bar"]) * signed_power(ds, g["gamma2"])  # Eq. 37
+        comp = g["K_star"] * delta_hat if self.compensation else 0.0
+        f_u = f_u_star + self.m * (-g["p4"] * e - g["p5"] * de) - self.f0(e, de) - comp - self.m * self.f_q  # Eq. 33
+
+        # force to voltage
+        phi = self.a_hat - self.b_hat * (math.cosh(self.k_hat * y_meas) - 1.0)
+        i_des = f_u / phi
+        if self.f2v == "deadbeat":
+            a = self.elec_a
+            u = phi * v_meas + self.R * (i_des - a * self.i_model) / (1.0 - a)
+        elif self.f2v == "static":
+            u = self.R * i_des + phi * v_meas
+        else:
+            u = f_u
+
+        # observer (Eq. 20, 23-25), forward Euler; weights in place
+        ey, ev = y_meas - self.y_hat, v_meas - self.v_hat
+        v1 = g["G1"] * ey
+        v2 = g["p_y"] * ey + self.f0(ey, ev) / self.m + g["G2"] * ev
+        kk = float(np.dot(kx, kx))
+        b = self._b
+        np.multiply(kx, ev, out=b)
+        np.divide(b, self.m * g["p_eps"] * (self.eps_norm + kk), out=b)  # v3 (Eq. 25, regularised)
+        np.multiply(b, T, out=b)
+        np.add(self.w, b, out=self.w)
+        y_hat, v_hat = self.y_hat, self.v_hat
+        self.y_hat = y_hat + T * (v_hat + v1)
+        self.v_hat = v_hat + T * ((self.f0(y_hat, v_hat) + delta_hat + f_u) / self.m + v2)
+
+        Ad, Bd = self._iA, self._iB
+        self.y_star = Ad[0][0] * y_star + Ad[0][1] * v_star + Bd[0] * f_u_star
+        self.v_star = Ad[1][0] * y_star + Ad[1][1] * v_star + Bd[1] * f_u_star
+        self.k_count += 1
+        self.diff_y, self.diff_e, self.s_prev = diff_y, diff_e, s
+        self.f_q, self.df_q = self.f_q + T * self.df_q + self._half_t2 * ddf_q, self.df_q + T * ddf_q
+        self.i_model = i_des
+        self.u, self.f_u, self.f_u_star, self.delta_hat, self.s, self.ds = u, f_u, f_u_star, delta_hat, s, ds
+        self.e, self.sigma, self.gamma = e, sigma, gamma
+        return u
+
+    def run(self, y_meas_seq) -> np.ndarray:
+        """reset(), then step through a whole sequence of measurements; returns u, (n,)."""
+        self.reset()
+        out = np.empty(len(y_meas_seq))
+        for i, y in enumerate(y_meas_seq):
+            out[i] = self.step(y)
+        return out
+
+
+def step_time(ctrl: Controller, n_steps: int = 20000) -> dict:
+    """Time `step` over n_steps periods fed with the reference itself (state reset before and after).
+
+    Returns seconds per step: mean, median, p99 and max."""
+    ctrl.reset()
+    times = np.empty(n_steps)
+    clock = time.perf_counter_ns
+    for i in range(n_steps):
+        y = ctrl.reference(i, i * ctrl.dt)[0]
+        t0 = clock()
+        ctrl.step(y)
+        times[i] = clock() - t0
+    ctrl.reset()
+    times *= 1e-9
+    return {"mean": float(times.mean()), "median": float(np.median(times)),
+            "p99": float(np.percentile(times, 99)), "max": float(times.max()), "n_steps": n_steps}
+
+
+def print_step_time(ctrl: Controller, n_steps: int = 20000) -> dict:
+    """Print and return `step_time` (microseconds per step) beside the control period."""
+    st = step_time(ctrl, n_steps)
+    print(f"realtime step over {n_steps} periods: mean {st['mean'] * 1e6:.1f} us, median {st['median'] * 1e6:.1f} us, "
+          f"p99 {st['p99'] * 1e6:.1f} us, max {st['max'] * 1e6:.1f} us (period {ctrl.dt * 1e6:g} us)")
+    return st
+
+
+def main(argv=None) -> int:
+    import argparse
+    p = argparse.ArgumentParser(description="time the numpy real loop of a jaxslider gains file")
+    p.add_argument("gains", help="jaxslider.gains/1 file")
+    p.add_argument("--steps", type=int, default=20000)
+    a = p.parse_args(argv)
+    print_step_time(Controller.from_json(a.gains), a.steps)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
