@@ -115,7 +115,8 @@ def setup_from_args(args) -> Preset:
     if getattr(args, "gains", None):
         from ..gainsfile import read_gains_file  # the export issue's strict loader
         gf = read_gains_file(args.gains)
-        preset = preset._replace(gains=gf.gains, config=dataclasses.replace(preset.config, controller=gf.controller))
+        preset = preset._replace(gains=gf.gains, config=dataclasses.replace(
+            preset.config, controller=gf.controller, reference=gf.reference))
     if getattr(args, "magnetics", None):
         from ..presets import magnetic_w_scale
         preset = preset._replace(plant=preset.plant._replace(w_scale=jnp.asarray(magnetic_w_scale(args.magnetics))))
