@@ -98,6 +98,14 @@ def pid_gains_from_poles(poles) -> PIDGains:
 PID_DESIGN_POLES = (-1500.0, -3500.0, -250.0)
 PID_DEFAULT_GAINS = pid_gains_from_poles(PID_DESIGN_POLES)
 
+# Tuned on the SMC's objective with the SMC's tuner: tuning.autotune(PID_DEFAULT_GAINS, plant, cfg,
+# specs=PID_SPECS, freeze=("omega_f",), iterations=300) with the realistic preset, cfg = its SimConfig
+# with law='pid', duration=0.5 s, and every other argument at its default (Objective(), 8 + 8
+# realizations of tuning.sampling, seed 0, Adam 0.03). Validation loss 2.61 -> 0.0127 (PID_DEFAULT_GAINS
+# saturate the driver on some draws; loss unit: 1 um of RMS error); best at the last iteration, so
+# not fully converged.
+PID_TUNED_GAINS = make_pid_gains(kp=3981895.0428704293, ki=1976453910.5066428, kd=1569.2840827281075)
+
 
 class PIDState(NamedTuple):
     k: jnp.ndarray  # () periods done (int); the first sample initialises the differentiators

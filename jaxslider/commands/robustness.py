@@ -17,9 +17,10 @@ CONFIGURATIONS = {
     "nocomp": "paper without compensation (K* Delta_hat off)",
     "gaussian": "paper with a Gaussian kernel: gamma0 = 2, no shape adaptation",
     "adaptive": "paper with the generalized Gaussian kernel: sigma and gamma adapted (Section 5.3)",
-    "pid": "PID with acceleration feedforward (baseline.py), same differentiator and force-to-voltage",
+    "pid": "PID with acceleration feedforward (baseline.py), tuned like the SMC (PID_TUNED_GAINS or --pid-gains)",
+    "pid_rule": "the same PID with PID_DEFAULT_GAINS (poles at the SMC's error-dynamics poles)",
 }
-DEFAULT_COMPARE = "paper,nocomp,gaussian,adaptive,pid"
+DEFAULT_COMPARE = "paper,nocomp,gaussian,adaptive,pid,pid_rule"
 
 
 class _Error(ValueError):
@@ -51,7 +52,7 @@ def register(sub):
     p.add_argument("--compare", default=None, metavar="LIST",
                    help=f"configurations, comma separated, from {', '.join(CONFIGURATIONS)} "
                         f"(default {DEFAULT_COMPARE}, with tuned first when --gains is given)")
-    p.add_argument("--pid-gains", metavar="FILE", help='PID gains JSON {"kp":..,"ki":..,"kd":..} (default: PID_DEFAULT_GAINS)')
+    p.add_argument("--pid-gains", metavar="FILE", help='PID gains JSON {"kp":..,"ki":..,"kd":..} for pid (default: PID_TUNED_GAINS)')
     p.add_argument("--bound", default="1e-3", metavar="M",
                    help="|y - r| above this counts as diverged [m] (default %(default)g)")
     p.add_argument("--out", required=True, metavar="FILE.json", help="report (JSON)")
@@ -65,7 +66,7 @@ def register(sub):
 
 
 def _configurations(args, preset, names):
-    from ..baseline import PID_DEFAULT_GAINS, read_pid_gains, validate_pid_gains
+    from ..baseline import PID_DEFAULT_GAINS, PID_TUNED_GAINS, read_pid_gains, validate_pid_gains
     from ..gains import replace_gain
     from ..robustness import Configuration
     gains, plant, cfg = preset
@@ -91,9 +92,12 @@ def _configurations(args, preset, names):
             c = dataclasses.replace(ctrl, shape=shape._replace(adapt_sigma=True, adapt_gamma=True))
             out.append(Configuration(name, CONFIGURATIONS[name], gains, dataclasses.replace(cfg, controller=c)))
         elif name == "pid":
-            pg = read_pid_gains(args.pid_gains) if args.pid_gains else validate_pid_gains(PID_DEFAULT_GAINS)
-            label = CONFIGURATIONS[name] + (f" ({args.pid_gains})" if args.pid_gains else " (PID_DEFAULT_GAINS)")
+            pg = read_pid_gains(args.pid_gains) if args.pid_gains else validate_pid_gains(PID_TUNED_GAINS)
+            label = CONFIGURATIONS[name] + (f" ({args.pid_gains})" if args.pid_gains else "")
             out.append(Configuration(name, label, pg, dataclasses.replace(cfg, law="pid")))
+        elif name == "pid_rule":
+            out.append(Configuration(name, CONFIGURATIONS[name], validate_pid_gains(PID_DEFAULT_GAINS),
+                                     dataclasses.replace(cfg, law="pid")))
     return out
 
 
@@ -161,6 +165,9 @@ def run(args) -> int:
         hint = ("; on CPU start with XLA_FLAGS=--xla_force_host_platform_device_count=N"
                 if jax.devices()[0].platform == "cpu" else "")
         raise _Error(f"--devices {args.devices}: only {len(jax.devices())} device(s) visible{hint}")
+    if jax.process_count() > 1 and args.devices != len(jax.devices()):
+        raise _Error(f"--devices {args.devices}: a multi-host run must use every device ({len(jax.devices())} "
+                     f"over {jax.process_count()} processes)")
     configs = _configurations(args, preset, names)
     sampled = sample_values(spec, preset.plant, study_keys(args.seed)[0], args.realizations, args.sampling)
     study = StudyConfig(error_bound=args.bound)
