@@ -149,8 +149,10 @@ def initial_state(gains: Gains, config: SimConfig) -> LoopState:
 def rollout(gains: Gains, plant: PlantParams, config: SimConfig, key, checkpoint_every: int = 0) -> Trajectory:
     """Pure closed-loop rollout. gains: `Gains`; plant: `PlantParams`; key: PRNG key for sensor noise.
 
-    checkpoint_every > 0 scans blocks of that many periods under ``jax.checkpoint`` so reverse-mode
-    memory grows with n_periods / checkpoint_every + checkpoint_every instead of n_periods.
+    checkpoint_every = B > 0 scans blocks of B periods under ``jax.checkpoint`` (the last block holds
+    the n_periods % B left over), so reverse mode stores one loop state per block plus one block's
+    residuals: memory grows with n_periods / B + B instead of n_periods (B ~ sqrt(n_periods) is best).
+    The gradient is the same as without checkpointing; only memory and time change.
     Returns a `Trajectory` of (n_periods,) signals; NaN/inf are not checked (see `simulate`).
     """
     step = make_step(plant, config)
@@ -159,16 +161,22 @@ def rollout(gains: Gains, plant: PlantParams, config: SimConfig, key, checkpoint
     state0 = initial_state(gains, config)
     body = lambda s, inp: step(gains, consts, s, inp)
     n = config.n_periods
-    if checkpoint_every and n % checkpoint_every == 0 and n > checkpoint_every:
-        blocks = jax.tree.map(lambda a: a.reshape((n // checkpoint_every, checkpoint_every) + a.shape[1:]), inputs)
-
-        @jax.checkpoint
-        def block(s, inp_block):
-            return jax.lax.scan(body, s, inp_block, unroll=config.unroll)
-
-        _, traj = jax.lax.scan(block, state0, blocks)
-        return jax.tree.map(lambda a: a.reshape((n,) + a.shape[2:]), traj)
-    _, traj = jax.lax.scan(body, state0, inputs, unroll=config.unroll)
+    if checkpoint_every < 0:
+        raise ValueError(f"checkpoint_every = {checkpoint_every} must be >= 0 [periods]")
+    if not checkpoint_every or checkpoint_every >= n:
+        _, traj = jax.lax.scan(body, state0, inputs, unroll=config.unroll)
+        return traj
+    B = checkpoint_every
+    nb, rem = divmod(n, B)
+    # prevent_cse=False: inside a scan, CSE cannot undo the rematerialisation, and the default
+    # optimisation barriers only slow XLA down (jax.checkpoint docs).
+    block = jax.checkpoint(lambda s, inp: jax.lax.scan(body, s, inp, unroll=config.unroll), prevent_cse=False)
+    head = jax.tree.map(lambda a: a[:nb * B].reshape((nb, B) + a.shape[1:]), inputs)
+    state, traj = jax.lax.scan(block, state0, head)
+    traj = jax.tree.map(lambda a: a.reshape((nb * B,) + a.shape[2:]), traj)
+    if rem:
+        _, tail = block(state, jax.tree.map(lambda a: a[nb * B:], inputs))
+        traj = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), traj, tail)
     return traj
 
 

@@ -1,0 +1,293 @@
+"""Tuning (issue 3): gradients against finite differences, cold-start and checkpointed gradients,
+the unconstrained coordinates, the tuner's resume / frozen / bounds guarantees, and the CLI.
+
+Short horizons (0.02-0.03 s) and 1-2 realizations keep this under a couple of minutes on 2 cores.
+"""
+import dataclasses
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxslider import get_preset
+from jaxslider.cli import main
+from jaxslider.controller import ShapeConfig
+from jaxslider.gains import GAIN_SPECS, Gains
+from jaxslider.presets import with_controller
+from jaxslider.ranges import Range
+from jaxslider.simulate import rollout
+from tuning.autotune import (BOUND_MARGIN, CHECKPOINT_FILE, autotune, effective_range, from_unconstrained,
+                             make_transform, make_transforms, to_unconstrained)
+from tuning.objective import Objective, batch_loss, loss_and_grad
+from tuning.sampling import PERTURBATION, TRAIN, VALIDATION, realization_set, sample_plants
+
+
+def _g(gains, **values):
+    return gains._replace(**{k: jnp.asarray(float(v), jnp.float64) for k, v in values.items()})
+
+
+# ------------------------------------------------------------------------------------------------
+# Gradients
+
+
+def _fd_plateau(f, x, steps=(1e-2, 1e-3, 1e-4, 1e-5, 1e-6)):
+    """Central difference of f at x with the step chosen on its own convergence plateau: of the
+    steps h_j = s_j |x|, the consecutive pair whose estimates agree best; their mean is returned."""
+    est = [(f(x + s * abs(x)) - f(x - s * abs(x))) / (2 * s * abs(x)) for s in steps]
+    j = min(range(len(est) - 1), key=lambda i: abs(est[i] - est[i + 1]))
+    return 0.5 * (est[j] + est[j + 1])
+
+
+def test_gradient_matches_central_differences_for_every_gain():
+    """A smooth loop (gamma1 = gamma2 = 1; the filtered differentiator and the shape adaptation on, so
+    omega_f and eta_gamma matter too), the paper plant with a larger smooth uncertainty (ripple and
+    tanh Coulomb friction, a faster observer) so that every gain moves the loss well above its
+    floating-point noise. AD (reverse mode) against central differences, relative error <= 1e-4."""
+    gains, plant, _ = get_preset("paper")
+    plant = plant._replace(ripple_amp=jnp.asarray(0.02), coulomb=jnp.asarray(0.005), coulomb_v=jnp.asarray(1e-3))
+    gains = _g(gains, gamma1=1.0, gamma2=1.0, p_eps=0.5)
+    cfg = with_controller(get_preset("paper"), differentiator="filtered",
+                          shape=ShapeConfig(adapt_gamma=True)).config
+    cfg = dataclasses.replace(cfg, duration=0.03)
+    obj = Objective(settle=0.01)
+    real = realization_set(plant, 0, 2)
+    loss = jax.jit(lambda g: batch_loss(g, real, cfg, obj))
+    grad = jax.jit(jax.grad(lambda g: batch_loss(g, real, cfg, obj)))(gains)
+    assert isinstance(grad, Gains)
+    errors = {}
+    for name in Gains._fields:
+        x0 = float(getattr(gains, name))
+        fd = _fd_plateau(lambda x: float(loss(_g(gains, **{name: x}))), x0)
+        ad = float(getattr(grad, name))
+        assert ad != 0.0, name
+        errors[name] = abs(ad - fd) / abs(ad)
+    worst = max(errors, key=errors.get)
+    assert errors[worst] <= 1e-4, (worst, errors)
+
+
+@pytest.fixture(scope="module")
+def cold_start():
+    """Table 1 gains (gamma1 = 0.8, gamma2 = 0.7: |s|^gamma is not differentiable at 0) on the paper
+    plant, which starts exactly at rest on r(0) = 0 with no sensor noise. Returns the gains, the
+    realizations, `loss_and_grad` compiled without (0) and with (7) checkpointing, and a trajectory."""
+    gains, plant, cfg = get_preset("paper")
+    cfg = dataclasses.replace(cfg, duration=0.02)  # 200 periods; block 7 leaves a remainder of 4
+    obj = Objective(settle=0.005)
+    real = realization_set(plant, 0, 2)
+    fns = {block: jax.jit(lambda g, r, block=block: loss_and_grad(g, r, cfg, obj, block)) for block in (0, 7)}
+    traj = jax.jit(lambda g: rollout(g, plant, cfg, real.keys[0]))(gains)
+    return gains, real, fns, traj, obj
+
+
+def test_gradient_is_finite_from_the_zero_initial_state(cold_start):
+    gains, real, fns, traj, _ = cold_start
+    # the loop starts exactly at rest at zero; at the first period ds/dt = 0 exactly (controller)
+    # and s is zero up to rounding, so both |.|^gamma terms of Eq. 37 are taken at (or next to) 0
+    assert float(traj.y[0]) == 0.0 and float(traj.v[0]) == 0.0 and float(traj.i[0]) == 0.0
+    assert float(traj.r[0]) == 0.0 and abs(float(traj.s[0])) < 1e-15
+    value, g, terms = fns[0](gains, real)
+    assert isinstance(g, Gains) and math.isfinite(float(value)) and not np.any(np.asarray(terms.diverged))
+    for name in Gains._fields:
+        assert math.isfinite(float(getattr(g, name))), name
+    assert float(g.p4) != 0.0 and float(g.gamma1) != 0.0 and float(g.gamma2) != 0.0
+    # not used by this configuration (backward differences, no shape adaptation): exactly zero
+    assert float(g.omega_f) == 0.0 and float(g.eta_gamma) == 0.0
+
+
+def test_checkpointed_gradient_equals_plain_gradient(cold_start):
+    gains, real, fns, _, _ = cold_start
+    (v0, g0, _), (v7, g7, _) = fns[0](gains, real), fns[7](gains, real)
+    assert float(v7) == pytest.approx(float(v0), rel=1e-13)
+    for name in Gains._fields:
+        a, b = float(getattr(g0, name)), float(getattr(g7, name))
+        assert b == pytest.approx(a, rel=1e-10, abs=1e-300), name
+
+
+def test_a_diverged_realization_costs_its_penalty_and_no_gradient(cold_start):
+    gains, real, fns, _, obj = cold_start
+    twin = jax.tree.map(lambda a: jnp.stack([a[0], a[0]]), real)  # realization 0, twice
+    v, g, _ = fns[0](gains, twin)
+    bad = twin._replace(plants=twin.plants._replace(m=twin.plants.m.at[1].set(0.0)))  # NaN rollout
+    v_bad, g_bad, terms = fns[0](gains, bad)
+    assert [bool(x) for x in terms.diverged] == [False, True]
+    assert float(v_bad) == pytest.approx(0.5 * (float(v) + obj.diverged_loss), rel=1e-12)
+    for name in Gains._fields:
+        assert float(getattr(g_bad, name)) == pytest.approx(0.5 * float(getattr(g, name)), rel=1e-12, abs=0), name
+
+
+# ------------------------------------------------------------------------------------------------
+# Realizations
+
+
+def test_sample_plants_perturbs_only_the_documented_fields_within_their_spread():
+    _, plant, _ = get_preset("realistic")
+    ps = sample_plants(plant, jax.random.PRNGKey(3), 64)
+    for name in plant._fields:
+        v, base = np.asarray(getattr(ps, name)), float(getattr(plant, name))
+        assert v.shape == (64,), name
+        if name not in PERTURBATION:
+            assert np.all(v == base) or (np.isinf(base) and np.all(np.isinf(v))), name
+            continue
+        kind, a = PERTURBATION[name]
+        dev = v / base - 1 if kind == "rel" else v - base
+        assert np.all(np.abs(dev) <= a) and np.std(dev) > a / 4, name
+    again = sample_plants(plant, jax.random.PRNGKey(3), 64)
+    assert all(np.array_equal(x, y) for x, y in zip(ps, again))
+    tr, va = realization_set(plant, 0, 4, TRAIN), realization_set(plant, 0, 4, VALIDATION)
+    assert not np.any(np.asarray(tr.plants.m)[:, None] == np.asarray(va.plants.m)[None, :])
+    with pytest.raises(ValueError, match="realizations"):
+        sample_plants(plant, jax.random.PRNGKey(0), 0)
+
+
+# ------------------------------------------------------------------------------------------------
+# Unconstrained coordinates
+
+
+def test_transforms_follow_the_ranges_round_trip_and_stay_inside():
+    gains, _, _ = get_preset("paper")
+    transforms, start = make_transforms(gains)
+    for name, tr in transforms.items():
+        expected = "logistic" if name in ("gamma1", "gamma2", "K_star") else "log"
+        assert tr.kind == expected, name
+        x0 = float(getattr(start, name))
+        assert float(tr.forward(tr.inverse(x0))) == pytest.approx(x0, rel=1e-12), name
+        for z in np.linspace(-30.0, 30.0, 13):
+            x = float(tr.forward(jnp.asarray(z)))
+            assert GAIN_SPECS[name].contains(x), (name, z, x)
+            if abs(z) <= 10:  # beyond, 1 - sigmoid(z) has too few digits left to invert
+                assert tr.inverse(x) == pytest.approx(z, rel=1e-9, abs=1e-9), (name, z)
+    z = to_unconstrained(start, transforms)
+    back = from_unconstrained(z, transforms)
+    assert all(float(a) == pytest.approx(float(b), rel=1e-12) for a, b in zip(back, start))
+    # user bounds: a positive range bounded on both sides is log-logistic
+    rng = effective_range("p4", GAIN_SPECS["p4"], {"p4": (1e6, 1e7)})
+    tr, x0 = make_transform("p4", rng, 5.25e6)
+    assert tr.kind == "loglogistic" and x0 == 5.25e6
+    for z in (-30.0, -1.0, 0.0, 2.0, 30.0):
+        assert 1e6 <= float(tr.forward(jnp.asarray(z))) <= 1e7
+    # a start on a closed bound of a bounded range is moved inside; of a half-line, refused
+    tr, x0 = make_transform("gamma1", GAIN_SPECS["gamma1"], 1.0)
+    assert tr.kind == "logistic" and x0 == pytest.approx(1 - BOUND_MARGIN)
+    with pytest.raises(ValueError, match="K1"):
+        make_transform("K1", GAIN_SPECS["K1"], 0.0)
+    with pytest.raises(ValueError, match="p4"):
+        make_transform("p4", rng, 2e7)
+    with pytest.raises(ValueError, match="integer"):
+        make_transform("n", Range("-", 0.0, 10.0, integer=True), 3.0)
+
+
+# ------------------------------------------------------------------------------------------------
+# The tuner
+
+
+@pytest.fixture(scope="module")
+def small_problem():
+    gains, plant, cfg = get_preset("realistic")
+    cfg = dataclasses.replace(cfg, duration=0.02)
+    kw = dict(n_train=2, n_val=2, seed=5, iterations=7, checkpoint_every=2, objective=Objective(settle=0.005),
+              freeze=("p4", "K1"), bounds={"p5": (4990.0, 5010.0)}, patience=0, progress=False)
+    return gains, plant, cfg, kw
+
+
+class _Killed(Exception):
+    """Stands for a hard kill: the tuner does not catch it, so nothing is saved on the way out."""
+
+
+def test_resumed_run_ends_exactly_like_an_uninterrupted_one(small_problem, tmp_path):
+    gains, plant, cfg, kw = small_problem
+    ref = autotune(gains, plant, cfg, **kw)
+    ckpt = tmp_path / "ckpt"
+
+    def kill_after_4(k, record):
+        if k == 4:
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        autotune(gains, plant, cfg, checkpoint_dir=str(ckpt), callback=kill_after_4, **kw)
+    with np.load(ckpt / CHECKPOINT_FILE, allow_pickle=False) as f:
+        assert json.loads(str(f["state"]))["k"] == 4  # checkpoint after iteration 3; iteration 4 is lost
+    res = autotune(gains, plant, cfg, checkpoint_dir=str(ckpt), **kw)
+    for a, b in ((ref.gains, res.gains), (ref.final_gains, res.final_gains)):
+        assert [float(x) for x in a] == [float(x) for x in b]
+    assert res.best_iteration == ref.best_iteration and res.best_val_loss == ref.best_val_loss
+    for name in ("iteration", "train_loss", "val_loss", "grad_norm"):
+        np.testing.assert_array_equal(getattr(res.history, name), getattr(ref.history, name), err_msg=name)
+    for name in Gains._fields:
+        np.testing.assert_array_equal(res.history.gains[name], ref.history.gains[name], err_msg=name)
+    # a checkpoint of other settings is refused, naming what differs
+    with pytest.raises(ValueError, match="different 'train'"):
+        autotune(gains, plant, cfg, checkpoint_dir=str(ckpt), **{**kw, "seed": 6})
+
+
+def test_tuner_keeps_frozen_gains_respects_bounds_and_moves_the_rest(small_problem):
+    gains, plant, cfg, kw = small_problem
+    res = autotune(gains, plant, cfg, **kw)
+    h = res.history
+    assert len(h.iteration) == kw["iterations"] and res.stopped == "iterations"
+    for name in ("p4", "K1"):
+        assert np.all(h.gains[name] == float(getattr(gains, name))), name
+        assert float(getattr(res.gains, name)) == float(getattr(gains, name))
+        assert float(getattr(res.final_gains, name)) == float(getattr(gains, name))
+    assert np.all((h.gains["p5"] >= 4990.0) & (h.gains["p5"] <= 5010.0))
+    assert np.ptp(h.gains["p5"]) > 0 and np.ptp(h.gains["gamma1"]) > 0
+    for name in Gains._fields:
+        assert all(GAIN_SPECS[name].contains(x) for x in h.gains[name]), name
+    assert res.best_val_loss == np.nanmin(h.val_loss) and res.best_val_loss <= h.val_loss[0]
+    assert np.all(np.isfinite(h.train_loss)) and np.all(h.train_diverged == 0)
+
+
+def test_tuner_refuses_bad_settings(small_problem):
+    gains, plant, cfg, kw = small_problem
+    with pytest.raises(ValueError, match="unknown gain 'nope'"):
+        autotune(gains, plant, cfg, **{**kw, "freeze": ("nope",)})
+    with pytest.raises(ValueError, match="iterations"):
+        autotune(gains, plant, cfg, **{**kw, "iterations": 0})
+    with pytest.raises(ValueError, match="every gain is frozen"):
+        autotune(gains, plant, cfg, **{**kw, "freeze": Gains._fields})
+    with pytest.raises(ValueError, match="realizations"):
+        autotune(gains, plant, cfg, **{**kw, "n_train": 0})
+
+
+# ------------------------------------------------------------------------------------------------
+# The command
+
+
+@pytest.mark.parametrize("args,pattern", [
+    (["--freeze", "p4,bogus"], r"--freeze: unknown gain 'bogus'"),
+    (["--realizations", "0"], r"--realizations = 0"),
+    (["--iterations", "0"], r"--iterations = 0"),
+    (["--test-realizations", "-1"], r"--test-realizations = -1"),
+    (["--horizon", "0.01", "--settle", "0.05"], r"--settle"),
+    (["--resume", "/nonexistent/dir"], r"--resume .*no checkpoint"),
+])
+def test_tune_bad_input_is_one_line_exit_2(tmp_path, capsys, args, pattern):
+    rc = main(["tune", "--out", str(tmp_path / "g.json"), *args])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert __import__("re").search(pattern, err), err
+    assert not (tmp_path / "g.json").exists()
+
+
+def test_tune_command_writes_gains_plot_and_resumes(tmp_path, capsys):
+    from jaxslider.gainsfile import read_gains_file
+    out, plot = tmp_path / "g.json", tmp_path / "h.png"
+    common = ["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "1",
+              "--test-realizations", "1", "--no-progress", "--out", str(out)]
+    rc = main([*common, "--iterations", "2", "--plot", str(plot)])
+    text = capsys.readouterr().out
+    assert rc == 0
+    for row in ("train      before", "train      after", "validation before", "validation after",
+                "test       before", "test       after"):
+        assert row in text, row
+    gf = read_gains_file(out)
+    assert gf.provenance["preset"] == "realistic" and len(gf.provenance["tuning_losses"]) == 2
+    for name in ("Delta_bar", "omega_f", "eta_gamma"):  # frozen by default
+        assert float(getattr(gf.gains, name)) == float(getattr(get_preset("realistic").gains, name))
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rc = main([*common, "--iterations", "3", "--resume", str(out) + ".ckpt"])
+    assert rc == 0 and "stopped after 3 iterations" in capsys.readouterr().out
+    assert len(read_gains_file(out).provenance["tuning_losses"]) == 3
