@@ -193,12 +193,15 @@ def run_configuration(gains, plants: PlantParams, config: SimConfig, noise_keys,
     """All realizations of one controller configuration.
 
     gains: the law's gains pytree (scalars); plants: PlantParams of (n,) leaves; noise_keys: (n, 2)
-    PRNG keys for sensor noise; chunk: realizations per device per compiled call (the last call is
-    padded to the same shape); progress: tqdm bar with rate and time left.
+    PRNG keys for sensor noise; chunk: realizations per device per compiled call, >= 2 (the last
+    call is padded to the same shape; capped at what n needs). Any chunk >= 2 gives the same
+    metrics bit for bit; a vmap of one realization does not (XLA picks unbatched kernels).
+    progress: tqdm bar with rate and time left.
     """
     n = int(np.shape(plants.m)[0])
-    if chunk < 1:
-        raise ValueError(f"chunk = {chunk} must be >= 1")
+    if chunk < 2:
+        raise ValueError(f"chunk = {chunk} must be >= 2 (a batch of one compiles to kernels that round differently)")
+    chunk = max(2, min(chunk, -(-n // n_devices)))  # no more padding than one chunk needs
     mesh = make_mesh(n_devices)
     step = chunk * n_devices
     n_steps = -(-n // step)

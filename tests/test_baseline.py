@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from jaxslider.baseline import (LAW, PID_DEFAULT_GAINS, PID_DESIGN_POLES, PID_SPECS, PIDGains, pid_gains_from_poles,
-                                read_pid_gains)
+from jaxslider.baseline import (LAW, PID_DEFAULT_GAINS, PID_DESIGN_POLES, PID_SPECS, PID_TUNED_GAINS, PIDGains,
+                                pid_gains_from_poles, read_pid_gains)
 from jaxslider.presets import get_preset
 from jaxslider.reference import Reference
 from jaxslider.simulate import control_law, rollout
@@ -48,8 +48,9 @@ def test_default_gains_place_the_stated_poles():
     roots = np.sort(np.roots([1.0, float(g.kd), float(g.kp), float(g.ki)]).real)
     np.testing.assert_allclose(roots, np.sort(PID_DESIGN_POLES), rtol=1e-9)
     assert tuple(PID_SPECS) == PIDGains._fields
-    for name in PIDGains._fields:
-        PID_SPECS[name].check(name, float(getattr(g, name)))
+    for gains in (g, PID_TUNED_GAINS):
+        for name in PIDGains._fields:
+            PID_SPECS[name].check(name, float(getattr(gains, name)))
 
 
 @pytest.mark.parametrize("preset", ["paper", "realistic"])

@@ -175,6 +175,7 @@ def test_tuned_from_a_gains_file(tmp_path, reference_report):
     (["--compare", "tuned"], r"--compare tuned needs --gains"),
     (["--realizations", "0"], r"--realizations = 0"),
     (["--chunk", "x"], r"--chunk 'x'"),
+    (["--chunk", "1"], r"--chunk = 1 must be >= 2"),
     (["--devices", "64"], r"--devices 64: only \d+ device"),
     (["--spec", "SPEC"], r"spec m: std = -0.1 must be >= 0"),
     (["--spec", "MISSING"], r"nope.json"),

@@ -48,7 +48,7 @@ def register(sub):
     p.add_argument("--devices", default="1", metavar="N",
                    help="devices to shard realizations over (default %(default)s)")
     p.add_argument("--chunk", default="32", metavar="N",
-                   help="realizations per device per compiled call (default %(default)s)")
+                   help="realizations per device per compiled call, >= 2 (default %(default)s)")
     p.add_argument("--compare", default=None, metavar="LIST",
                    help=f"configurations, comma separated, from {', '.join(CONFIGURATIONS)} "
                         f"(default {DEFAULT_COMPARE}, with tuned first when --gains is given)")
@@ -132,7 +132,7 @@ def run(args) -> int:
             raise _Error(f"{path}: must end in {ext}")
     args.realizations = _int_option("--realizations", args.realizations, 1)
     args.devices = _int_option("--devices", args.devices, 1)
-    args.chunk = _int_option("--chunk", args.chunk, 1)
+    args.chunk = _int_option("--chunk", args.chunk, 2)
     try:
         args.bound = float(args.bound)
     except ValueError:
