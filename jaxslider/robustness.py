@@ -227,11 +227,9 @@ def run_configuration(gains, plants: PlantParams, config: SimConfig, noise_keys,
     if progress and jax.process_index() == 0:
         from tqdm import tqdm
         bar = tqdm(total=n, desc=desc or "realizations", unit="real", smoothing=0.1, dynamic_ncols=True)
-    t1 = time.perf_counter()
-    for s in range(n_steps):
-        if s > 0:
-            pl, ks, ws, valid = inputs(s)
-        m, c = compiled(gains_g, pl, ks, ws)
+    def collect(result, valid):
+        nonlocal counts
+        m, c = result
         m = jax.tree.map(_host, m)
         for f in RealizationMetrics._fields:
             out[f].append(getattr(m, f)[valid])
@@ -239,6 +237,15 @@ def run_configuration(gains, plants: PlantParams, config: SimConfig, noise_keys,
         counts = c if counts is None else counts + c
         if bar is not None:
             bar.update(int(valid.sum()))
+
+    t1 = time.perf_counter()
+    pending = (compiled(gains_g, pl, ks, ws), valid)  # dispatch is asynchronous: the next chunk's
+    for s in range(1, n_steps):                       # inputs are built while this one runs
+        pl, ks, ws, valid = inputs(s)
+        nxt = (compiled(gains_g, pl, ks, ws), valid)
+        collect(*pending)
+        pending = nxt
+    collect(*pending)
     run_s = time.perf_counter() - t1
     if bar is not None:
         bar.close()
