@@ -1,0 +1,89 @@
+"""Notebooks (issue 6): every notebook in notebooks/ runs top to bottom from a fresh kernel with
+JAXSLIDER_QUICK=1, draws its plots, writes its files into a scratch folder (not the repository),
+and is committed with its outputs stripped.
+
+The kernels share a persistent JAX compilation cache in a temporary folder, so the robustness
+notebook's tuning (the same quick tuning as the autotune notebook's) reuses the compiled gradient.
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+nbformat = pytest.importorskip("nbformat")
+nbclient = pytest.importorskip("nbclient")
+
+ROOT = Path(__file__).resolve().parents[1]
+NB_DIR = ROOT / "notebooks"
+NOTEBOOKS = sorted(NB_DIR.glob("*.ipynb"))
+
+# cells (by metadata tag) that must show a PNG, and files the notebook must write in its scratch folder
+PLOTS = {
+    "autotune.ipynb": ("figure5", "loss-history", "before-after"),
+    "robustness.ipynb": ("robustness-cdf", "robustness-envelope", "robustness-sensitivity"),
+}
+WRITES = {
+    "autotune.ipynb": ("realistic-tuned.gains.json", "c/jaxslider_ctrl.h", "c/jaxslider_ctrl.c"),
+    "robustness.ipynb": ("realistic-tuned.gains.json", "robustness-report.json"),
+}
+CELL_TIMEOUT = 600  # [s]
+
+
+def test_every_notebook_is_covered():
+    assert sorted(PLOTS) == [p.name for p in NOTEBOOKS]
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_committed_without_outputs(path):
+    nb = nbformat.read(path, as_version=4)
+    nbformat.validate(nb)
+    for i, cell in enumerate(nb.cells):
+        if cell.cell_type == "code":
+            assert cell.outputs == [], f"{path.name}: cell {i} has outputs (strip them before committing)"
+            assert cell.execution_count is None, f"{path.name}: cell {i} has an execution count"
+    tags = {t for c in nb.cells for t in c.metadata.get("tags", [])}
+    missing = set(PLOTS[path.name]) - tags
+    assert not missing, f"{path.name}: no cell tagged {sorted(missing)}"
+
+
+@pytest.fixture(scope="session")
+def jax_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("jax-cache")
+
+
+def _pngs(cell) -> int:
+    return sum(1 for o in cell.get("outputs", []) if o.get("output_type") in ("display_data", "execute_result")
+               and "image/png" in o.get("data", {}))
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_runs_top_to_bottom_in_quick_mode(path, tmp_path, jax_cache):
+    nb = nbformat.read(path, as_version=4)
+    work = tmp_path / "work"
+    work.mkdir()
+    env = dict(os.environ)
+    env.pop("MPLBACKEND", None)  # the kernel's inline backend must draw the figures
+    env.update(JAXSLIDER_QUICK="1", JAXSLIDER_WORKDIR=str(work), JAX_COMPILATION_CACHE_DIR=str(jax_cache),
+               PYTHONPATH=os.pathsep.join([str(ROOT)] + [p for p in [env.get("PYTHONPATH")] if p]))
+    before = sorted(p.name for p in NB_DIR.iterdir())
+    client = nbclient.NotebookClient(nb, kernel_name="python3", timeout=CELL_TIMEOUT, allow_errors=False,
+                                     resources={"metadata": {"path": str(work)}})
+    t0 = time.perf_counter()
+    client.execute(env=env)  # raises CellExecutionError on the first failing cell
+    elapsed = time.perf_counter() - t0
+    print(f"{path.name}: {elapsed:.1f} s with JAXSLIDER_QUICK=1")
+
+    errors = [i for i, c in enumerate(nb.cells) if any(o.get("output_type") == "error" for o in c.get("outputs", []))]
+    assert not errors, f"{path.name}: error output in cells {errors}"
+    text = "".join(o.get("text", "") for c in nb.cells for o in c.get("outputs", []) if o.get("output_type") == "stream")
+    assert "quick budget" in text, f"{path.name} did not report the quick budget"
+    for tag in PLOTS[path.name]:
+        cells = [c for c in nb.cells if tag in c.metadata.get("tags", [])]
+        assert cells, f"{path.name}: no cell tagged '{tag}'"
+        assert sum(_pngs(c) for c in cells) >= 1, f"{path.name}: the cell tagged '{tag}' drew no PNG"
+    for name in WRITES[path.name]:
+        assert (work / name).is_file(), f"{path.name} did not write {name} into its scratch folder"
+    assert sorted(p.name for p in NB_DIR.iterdir()) == before, f"{path.name} wrote into notebooks/"
