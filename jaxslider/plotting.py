@@ -10,10 +10,7 @@ def figure5(with_comp: Trajectory, without_comp: Trajectory, path=None, title: s
     """Figure 5's four panels: (a) position, (b) voltage, (c) tracking error with and without
     compensation, (d) command force against the uncertainty. Returns the matplotlib Figure;
     saves it to `path` if given."""
-    import matplotlib
-    if path is not None:
-        matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # no backend switch: a notebook keeps showing figures
 
     fig, ax = plt.subplots(2, 2, figsize=(12, 7.5), constrained_layout=True)
     t = np.asarray(with_comp.t)
