@@ -10,6 +10,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from jaxslider import get_preset
@@ -224,7 +225,7 @@ def test_resumed_run_ends_exactly_like_an_uninterrupted_one(small_problem, tmp_p
 
 def test_tuner_keeps_frozen_gains_respects_bounds_and_moves_the_rest(small_problem):
     gains, plant, cfg, kw = small_problem
-    res = autotune(gains, plant, cfg, **kw)
+    res = autotune(gains, plant, cfg, optimizer=optax.sgd(0.05, momentum=0.9), **kw)  # any optax transformation
     h = res.history
     assert len(h.iteration) == kw["iterations"] and res.stopped == "iterations"
     for name in ("p4", "K1"):

@@ -11,7 +11,7 @@ Coordinates (`make_transforms`, from each gain's `Range` intersected with the us
     (lo, hi),   lo > 0   x = exp(log lo + (log hi - log lo) sigmoid(z))   (log-logistic)
     (lo, hi),   lo <= 0  x = lo + (hi - lo) sigmoid(z)                   (logistic: gamma1, gamma2, K*)
     (-inf, inf)          x = x0 + s z, s = max(|x0|, 1)
-so every iterate lies strictly inside its range. A start on a closed bound of a bounded range
+so every iterate lies inside its range (strictly, until float64 saturates at |z| ~ 36). A start on a closed bound of a bounded range
 (gamma1 = 1) is moved inside by `BOUND_MARGIN` of the width; a start on a closed bound of a
 half-line (K1 = 0) cannot be tuned in these coordinates: freeze it or start inside.
 

@@ -8,6 +8,13 @@ tracking error and the evaluation window t >= `settle`:
          + w_chatter  * RMS_window(u_k - u_{k-1})   / 1 V                chattering
          + w_observer * RMS_run(max(|delta_hat| - delta_hat_bound, 0)) / 1 N   observer divergence
 
+Default weights (`Objective`): with Table 1 on the realistic preset the tracking term is ~0.33
+(0.33 um RMS) and chattering ~0.31 V, so w_chatter = 0.1 makes chattering a tenth of the loss at
+the start: it cannot be traded for much tracking error, but it stops the tuner from buying
+tracking with noise amplification (after tuning it is the larger part of the loss, see the
+`jaxslider tune` report). The voltage and observer terms are zero in normal operation and only
+push back near the driver limit or when the estimate runs away (|Delta| < 0.1 N on that preset).
+
 u is the commanded voltage (before the driver's clip; a force [N] with an ideal force actuator),
 u_max the plant's driver limit (`PlantParams.u_max`; inf: no penalty). The batch loss is the mean
 over realizations. A realization is flagged `diverged` when any of y, u, delta_hat is not finite,

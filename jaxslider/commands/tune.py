@@ -55,6 +55,8 @@ def register(sub):
                    help="simulated time of each tuning rollout [s] (default %(default)s; --duration is the evaluation run)")
     p.add_argument("--settle", type=float, default=0.05, metavar="S",
                    help="start of the evaluation window of the loss [s] (default %(default)s)")
+    p.add_argument("--chatter-weight", type=float, default=0.1, metavar="W",
+                   help="loss per V of RMS period-to-period change of u, against 1 per um of RMS error (default %(default)s)")
     p.add_argument("--lr", type=float, default=DEFAULT_LR, help="Adam learning rate in unconstrained coordinates (default %(default)s)")
     p.add_argument("--patience", type=int, default=DEFAULT_PATIENCE,
                    help="stop after this many iterations without a better validation loss (default %(default)s; 0: never)")
@@ -88,6 +90,8 @@ def run(args) -> int:
     for name, v in (("--horizon", args.horizon), ("--lr", args.lr)):
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"{name} = {v} must be finite and > 0")
+    if not (math.isfinite(args.chatter_weight) and args.chatter_weight >= 0):
+        raise ValueError(f"--chatter-weight = {args.chatter_weight} must be finite and >= 0")
     if not (math.isfinite(args.settle) and 0 <= args.settle < args.horizon):
         raise ValueError(f"--settle = {args.settle} must be >= 0 and shorter than --horizon = {args.horizon} [s]")
     for name, folder in (("--out", args.out), ("--plot", args.plot)):
@@ -113,7 +117,7 @@ def run(args) -> int:
     if args.freeze is None:
         freeze = default_frozen(cfg)
     from tuning.objective import Objective
-    obj = Objective(settle=args.settle)
+    obj = Objective(settle=args.settle, w_chatter=args.chatter_weight)
     obj.window_start(cfg)  # the evaluation run must be longer than the settling time
     tune_cfg = dataclasses.replace(cfg, duration=args.horizon)
     obj.window_start(tune_cfg)
@@ -171,7 +175,8 @@ def run(args) -> int:
     from ..gainsfile import write_gains_file
     test = rows.get(("test", "after"))
     note = (f"jaxslider tune: {len(h.iteration)} iterations, best on validation at {b}; {n_train} training / {n_val} "
-            f"validation realizations, horizon {args.horizon:g} s; frozen: {', '.join(freeze) or 'none'}")
+            f"validation realizations, horizon {args.horizon:g} s, chatter weight {args.chatter_weight:g}; "
+            f"frozen: {', '.join(freeze) or 'none'}")
     if test:
         note += f"; held-out mean RMS {test['mean_rms']:.3e} m over {test['n']} realizations of {cfg.duration:g} s"
     write_gains_file(args.out, res.gains, cfg.controller, cfg.reference,
