@@ -1,7 +1,7 @@
 """Cost of the gradient of the tuning loss: time against the forward loss, peak memory of a long
 horizon, and AD against central finite differences. Prints figures; not a test.
 
-    python benchmarks/bench_grad.py                 # all three (about 10 minutes on 2 CPU cores)
+    python benchmarks/bench_grad.py                 # all parts (about 6 minutes on 2 CPU cores)
     python benchmarks/bench_grad.py --only memory   # one part: time | memory | fd
     python benchmarks/bench_grad.py --duration 10 --realizations 16 --block 316
 
