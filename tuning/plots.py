@@ -15,10 +15,7 @@ def plot_history(history: History, path=None, free=None, title: str = ""):
 
     free: names of the gains to draw in (b) (default: those that changed during the run).
     """
-    import matplotlib
-    if path is not None:
-        matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # no backend switch: a notebook keeps showing figures
 
     it = np.asarray(history.iteration)
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.5), constrained_layout=True)
