@@ -119,9 +119,7 @@ def save(fig, f) -> None:
 
 def figure(report, f, title: str | None = None) -> None:
     """The three panels in one PNG, written to the file object or path f."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # no backend switch: a notebook keeps showing figures
     n_params = len(report["spec"]["params"])
     n_cfg = len(_configs(report))
     fig = plt.figure(figsize=(18, max(5.5, 1.8 + 0.28 * n_params, 1.0 + 1.3 * n_cfg)))
@@ -137,9 +135,7 @@ def figure(report, f, title: str | None = None) -> None:
 
 def single(report, which: str, f, names=None, title: str | None = None, dpi: int = 90) -> None:
     """One panel ('cdf', 'envelope' or 'sensitivity') as its own PNG (for docs/img)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # no backend switch: a notebook keeps showing figures
     n_params = len(report["spec"]["params"])
     n_cfg = len([n for n, _ in _configs(report) if names is None or n in names])
     size = {"cdf": (6.4, 4.2), "envelope": (8.0, 1.0 + 1.25 * n_cfg),
