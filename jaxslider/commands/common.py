@@ -24,7 +24,7 @@ def add_setup_args(p: argparse.ArgumentParser, default_preset: str = "paper") ->
                         "(controller.differentiator=filtered, shape.adapt_gamma=true) or a run setting "
                         "(sim.n_substeps=8); repeatable")
     p.add_argument("--magnetics", choices=("calibrated", "literal"),
-                   help="scale of W' (Eq. 9): 'calibrated' stiffness k at y = 0 (default) or 'literal' Table 1 (PAPER-NOTES 2)")
+                   help="scale of W' (Eq. 9): 'calibrated' stiffness k at y = 0 (the presets) or 'literal' Table 1 (PAPER-NOTES 2)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated time [s]")
     p.add_argument("--dt", type=float, metavar="S", help="control period [s]")
     p.add_argument("--y0", type=float, metavar="M", help="initial position offset from r(0) [m]")
@@ -117,9 +117,11 @@ def setup_from_args(args) -> Preset:
         gf = read_gains_file(args.gains)
         preset = preset._replace(gains=gf.gains, config=dataclasses.replace(
             preset.config, controller=gf.controller, reference=gf.reference))
-    if getattr(args, "magnetics", None):
+    if getattr(args, "magnetics", None) == "literal":
+        # keep the preset's own error on W' (realistic: x1.2), rescaled to the literal Table 1 magnitude
         from ..presets import magnetic_w_scale
-        preset = preset._replace(plant=preset.plant._replace(w_scale=jnp.asarray(magnetic_w_scale(args.magnetics))))
+        ratio = magnetic_w_scale("literal") / magnetic_w_scale("calibrated")
+        preset = preset._replace(plant=preset.plant._replace(w_scale=preset.plant.w_scale * ratio))
     preset = apply_overrides(preset, args.overrides)
     gains, plant, cfg = preset
     changes = {}
