@@ -6,8 +6,11 @@ distance with the "double where" pattern, so neither the value nor any derivativ
 """
 from __future__ import annotations
 
+import functools
+import operator
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax.scipy.special import digamma, gammaln
 
@@ -24,6 +27,50 @@ def _safe_pow(q, p):
     return jnp.where(pos, jnp.exp(p * jnp.log(q_safe)), 0.0)
 
 
+def _scaled_sq_distance(x, centres, scale):
+    """scale ||x - x~_i||^2 for each centre: (N,). The squares are summed one coordinate at a time
+    (the additions of a sum over the last axis, without an (N, d) intermediate and its reduction)."""
+    d2 = functools.reduce(operator.add, [(x[j] - centres[:, j]) ** 2 for j in range(centres.shape[1])])
+    return d2 * scale
+
+
+@jax.custom_jvp
+def _kernel_vector(x, centres, scale, p):
+    """exp(-q^p) with q = scale ||x - x~_i||^2: Eq. 15 with scale = (g / sigma)^2 and p = gamma / 2.
+
+    p == 1 (the Gaussian kernel, gamma = 2) is exp(-q): q^p = exp(p log q) costs a log and an exp
+    per centre, most of the kernel's time. The branch is a `lax.cond` on the scalar p, taken at run
+    time (both sides run only where p is batched under vmap); q is computed inside each branch so
+    that the branch writes k(x) directly (a cond on a precomputed q costs two more (N,) copies).
+    The derivative is that of exp(-_safe_pow(q, p)) on either side (d/dp needs log q even at p = 1).
+    """
+    gaussian = lambda x, c, s, p: jnp.exp(-_scaled_sq_distance(x, c, s))
+    general = lambda x, c, s, p: jnp.exp(-_safe_pow(_scaled_sq_distance(x, c, s), p))
+    return jax.lax.cond(p == 1.0, gaussian, general, x, centres, scale, p)
+
+
+def _kernel_slopes(q, p, gaussian: bool):
+    """(k, dk/dq, dk/dp) of k = exp(-q^p), each slope 0 at q = 0; gaussian: p == 1, q^p = q."""
+    pos = q > 0
+    q_safe = jnp.where(pos, q, 1.0)
+    log_q = jnp.log(q_safe)  # dk/dp = -k q^p log q: needed on both sides
+    qp = q_safe if gaussian else jnp.exp(p * log_q)
+    k = jnp.exp(-jnp.where(pos, qp, 0.0))
+    return k, jnp.where(pos, -k * qp * p / q_safe, 0.0), jnp.where(pos, -k * qp * log_q, 0.0)
+
+
+@_kernel_vector.defjvp
+def _kernel_vector_jvp(primals, tangents):
+    x, centres, scale, p = primals
+    dx, dc, ds, dp = tangents
+    q, dq = jax.jvp(_scaled_sq_distance, (x, centres, scale), (dx, dc, ds))
+    # the cond sees primal values only (the tangent is linear in dq, dp outside it), so reverse mode
+    # transposes nothing inside the cond, also where vmap turns it into a select (p batched)
+    k, dk_dq, dk_dp = jax.lax.cond(p == 1.0, functools.partial(_kernel_slopes, gaussian=True),
+                                   functools.partial(_kernel_slopes, gaussian=False), q, p)
+    return k, dk_dq * dq + dk_dp * dp
+
+
 def generalized_gaussian(x, centres, sigma, gamma):
     """Kernel vector k(x) (Eq. 14-16).
 
@@ -35,9 +82,11 @@ def generalized_gaussian(x, centres, sigma, gamma):
     Returns:
       (N,) values kappa(x, x~_i) = exp(-(g(gamma) ||x - x~_i|| / sigma)^gamma), in (0, 1].
     """
-    d2 = jnp.sum((x[None, :] - centres) ** 2, axis=-1)  # ||x - x~||^2
-    q = d2 * (shape_factor(gamma) / sigma) ** 2  # (g ||x - x~|| / sigma)^2
-    return jnp.exp(-_safe_pow(q, 0.5 * gamma))  # Eq. 15
+    scale = (shape_factor(gamma) / sigma) ** 2  # q = (g ||x - x~|| / sigma)^2 = scale ||x - x~||^2
+    kx = _kernel_vector(x, centres, scale, 0.5 * gamma)  # Eq. 15
+    # The barrier keeps k(x) one computed array: without it XLA rewrites the observer's k(x) . k(x)
+    # = exp(-a) exp(-a) as exp(-2 a), one more exp per centre and period.
+    return jax.lax.optimization_barrier(kx)
 
 
 def kurtosis(gamma):

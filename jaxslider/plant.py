@@ -69,15 +69,29 @@ def validate_plant(p: PlantParams) -> PlantParams:
     return p
 
 
+def _cosh_m1_sinh(z):
+    """(cosh z - 1, sinh z) from one expm1 (accurate near z = 0; |z| < ~700).
+
+    With E = e^z = 1 + em: cosh z - 1 = em^2 / (2 E), sinh z = (em + em / E) / 2. One transcendental
+    instead of the three of cosh, sinh and sinh(2 z) that Eq. 8-9 call for at each RK4 stage.
+    """
+    em = jnp.expm1(z)
+    r = em / (em + 1.0)  # 1 - e^-z
+    return 0.5 * em * r, 0.5 * (em + r)
+
+
 def flux(p: PlantParams, y):
     """Phi(y) = a - b (cosh(k y) - 1)  [N/A] (Eq. 8). y: () [m]."""
-    return p.a_hat - p.b_hat * (jnp.cosh(p.k_hat * y) - 1.0)
+    return p.a_hat - p.b_hat * _cosh_m1_sinh(p.k_hat * y)[0]
 
 
 def magnetic_shape(a_hat, b_hat, k_hat, l_y, y):
-    """The bracket of Eq. 9 [(N/A)^2]: -b^2 sinh(k l_y) sinh(2 k y) + 4 (a b + b^2) sinh(k l_y/2) sinh(k y)."""
-    return (-(b_hat**2) * jnp.sinh(k_hat * l_y) * jnp.sinh(2 * k_hat * y)
-            + 4 * (a_hat * b_hat + b_hat**2) * jnp.sinh(0.5 * k_hat * l_y) * jnp.sinh(k_hat * y))
+    """The bracket of Eq. 9 [(N/A)^2]: -b^2 sinh(k l_y) sinh(2 k y) + 4 (a b + b^2) sinh(k l_y/2) sinh(k y),
+    with sinh(2 k y) = 2 sinh(k y) cosh(k y)."""
+    coshm1, sinh = _cosh_m1_sinh(k_hat * y)
+    sinh2 = 2.0 * sinh * (1.0 + coshm1)
+    return (-(b_hat**2) * jnp.sinh(k_hat * l_y) * sinh2
+            + 4 * (a_hat * b_hat + b_hat**2) * jnp.sinh(0.5 * k_hat * l_y) * sinh)
 
 
 def magnetic_shape_slope(a_hat, b_hat, k_hat, l_y):

@@ -116,7 +116,11 @@ def make_step(plant: PlantParams, config: SimConfig):
         ctrl, out = law_step(gains, consts, cc, state.ctrl, y_meas, ref)
         command = out.f_u if config.force_actuator else out.u
         pending = jnp.concatenate([command[None], state.pending[:-1]])
-        applied = pending[jnp.clip(plant.delay.astype(jnp.int32), 0, config.max_delay)]
+        # pending[delay] as a one-hot sum (exact: one nonzero term): an indexed read becomes a gather
+        # under vmap (delay differs between realizations) and its gradient a scatter, which keeps
+        # XLA:CPU from compiling the reverse-mode loop as one function (xla_flags.py)
+        slot = jnp.arange(config.max_delay + 1) == jnp.clip(plant.delay.astype(jnp.int32), 0, config.max_delay)
+        applied = jnp.sum(jnp.where(slot, pending, 0.0))
         applied = jnp.clip(applied, -plant.u_max, plant.u_max)
         x1 = rk4_period(plant, inp.t, state.x, applied, cc.dt, config.n_substeps, config.force_actuator)
         (y, v), (y1, v1) = state.x[:2], x1[:2]
