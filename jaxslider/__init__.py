@@ -1,9 +1,14 @@
 """jaxslider: differentiable simulation of a linear-motor stage under sliding mode control
 with a Kernel LMS uncertainty observer (MDPI 2024, "Perfect Tracking Control of Linear Sliders...").
 
-Float64 is enabled on import: positions are ~1e-3 m and errors ~1e-8 m.
+Float64 is enabled on import: positions are ~1e-3 m and errors ~1e-8 m. XLA:CPU is asked to
+compile each simulation loop as one function (`xla_flags`: ~3x faster rollouts).
 """
-import jax
+from .xla_flags import apply_small_loop_threshold
+
+apply_small_loop_threshold()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
