@@ -56,7 +56,7 @@ class Settings:
     """Sizes of one benchmark run."""
 
     rollout_duration: float = 2.0  # [s] the paper preset's whole run (20 000 periods)
-    repeat: int = 5  # timed calls per figure (median reported)
+    repeat: int = 15  # timed calls of the rollouts (median reported; one takes ~20 ms)
     mc_duration: float = 0.2  # [s] horizon of the Monte Carlo batches
     mc_batches: tuple = (256, 4096)
     mc_repeat: int = 3
@@ -378,7 +378,7 @@ def machine() -> dict:
     except OSError:
         pass
     return {"cpu": model, "nproc": os.cpu_count(), "jax": jax.__version__, "device": str(jax.devices()[0]),
-            "python": platform.python_version()}
+            "python": platform.python_version(), "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def run(quick: bool = False, progress=None) -> dict:
@@ -421,7 +421,7 @@ def table(res: dict) -> str:
     """The figures as a plain-text table."""
     m = res["machine"]
     lines = [f"jaxslider bench{' --quick' if res['quick'] else ''}: {m['nproc']} x {m['cpu']}, {m['device']}, "
-             f"jax {m['jax']}; load average {res['load_average_start'][0]:.2f} at start, "
+             f"jax {m['jax']}, XLA_FLAGS '{m['xla_flags']}'; load average {res['load_average_start'][0]:.2f} at start, "
              f"{res['load_average_end'][0]:.2f} at end; {res['wall_s']:.0f} s"]
     rows = [("rollout_steps_per_s", "periods/s, one paper rollout (N=100, 10 kHz, 4 RK4, f64)"),
             ("rollout_compile_s", "s, its compilation"),
