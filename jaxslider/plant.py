@@ -9,6 +9,7 @@ uncertain plants is a `PlantParams` of ``(B,)`` arrays under ``jax.vmap``.
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -132,16 +133,65 @@ def derivatives(p: PlantParams, t, x, u, force_actuator: bool = False):
     return jnp.stack([v, acc, di])
 
 
+@functools.partial(jax.custom_vjp, nondiff_argnums=(4,))
+def _stage(p: PlantParams, t, x, u, force_actuator: bool):
+    """`derivatives`, differentiated in reverse mode by the hand-written `_stage_bwd`."""
+    return derivatives(p, t, x, u, force_actuator)
+
+
+def _stage_fwd(p, t, x, u, force_actuator):
+    return derivatives(p, t, x, u, force_actuator), (p, t, x, u)
+
+
+def _stage_bwd(force_actuator, res, ct):
+    """Cotangents of (p, t, x, u) for the cotangent ct: (3,) of dx/dt.
+
+    In x and u from the analytic Jacobian of Eq. 6-9 and `extra_force` (a few partials recomputed
+    from (y, v), where JAX's own rule would store or rebuild the stage's ~25 intermediates); in p and
+    t by JAX's vjp of `derivatives`, which is dead code (removed by XLA) unless the plant or time is
+    differentiated. Same values as JAX's rules (tests/test_plant.py), cheaper: the tuning gradient
+    of 1e4 periods x 16 realizations 650 -> 540 ms (`benchmarks/grad_limits.py`, variant jax_stage).
+    """
+    p, t, x, u = res
+    y, v, i = x[0], x[1], x[2]
+    arg = 2 * jnp.pi * y / p.ripple_pitch + p.ripple_phase
+    d_extra_dy = p.ripple_amp * jnp.cos(arg) * (2 * jnp.pi / p.ripple_pitch)
+    th = jnp.tanh(v / p.coulomb_v)
+    d_extra_dv = -p.coulomb * (1.0 - th * th) / p.coulomb_v
+    c0, c1, c2 = ct[0], ct[1], ct[2]
+    a1 = c1 / p.m  # d acc / d(.) = (.) / m
+    if force_actuator:
+        x_bar = jnp.stack([a1 * (d_extra_dy - p.k_spring), c0 + a1 * (d_extra_dv - p.c), jnp.zeros_like(i)])
+        u_bar = a1
+    else:
+        coshm1, sinh = _cosh_m1_sinh(p.k_hat * y)
+        phi = p.a_hat - p.b_hat * coshm1  # Eq. 8
+        dphi = -p.b_hat * p.k_hat * sinh  # d Phi / dy
+        # d W' / dy (Eq. 9): d sinh(2 k y) / dy = 2 k (1 + 2 sinh^2 k y), d sinh(k y) / dy = k cosh(k y)
+        dw = p.w_scale * p.k_hat * (-2 * p.b_hat**2 * jnp.sinh(p.k_hat * p.l_y) * (1.0 + 2.0 * sinh * sinh)
+                                    + 4 * (p.a_hat * p.b_hat + p.b_hat**2) * jnp.sinh(0.5 * p.k_hat * p.l_y)
+                                    * (1.0 + coshm1))
+        a2 = c2 / p.L  # d (di/dt) / d(.) = (.) / L
+        x_bar = jnp.stack([a1 * (dphi * i - dw + d_extra_dy) - a2 * dphi * v,  # Eq. 6, 7 in y
+                           c0 + a1 * (d_extra_dv - p.c) - a2 * phi,  # in v
+                           a1 * phi - a2 * p.R])  # in i
+        u_bar = a2
+    p_bar, t_bar = jax.vjp(lambda p, t: derivatives(p, t, x, u, force_actuator), p, t)[1](ct)
+    return p_bar, t_bar, x_bar, u_bar
+
+
+_stage.defvjp(_stage_fwd, _stage_bwd)
+
+
 def rk4_period(p: PlantParams, t0, x, u, dt, n_substeps: int, force_actuator: bool = False):
     """Integrate one control period [t0, t0 + dt] with u held, by n_substeps RK4 steps.
 
     x: (3,) state at t0; u: () held input; dt: () period [s]. Returns (3,) state at t0 + dt.
+    Reverse mode differentiates each stage by `_stage_bwd` (a custom_vjp: forward-mode jax.jvp of
+    a rollout is not available; nothing in the package uses it).
     """
     h = dt / n_substeps
-    # Reverse mode recomputes each stage from its (t, x) instead of storing its ~25 intermediates
-    # (with the same for the kernel vector, kernel.py: a 10^4-period x 16 gradient 704 -> 609 ms, its
-    # compilation 26 -> 11 s); forward results are unchanged (the checkpoint only acts on differentiation).
-    f = jax.checkpoint(lambda t, x: derivatives(p, t, x, u, force_actuator), prevent_cse=False)
+    f = lambda t, x: _stage(p, t, x, u, force_actuator)
     for j in range(n_substeps):  # static, unrolled: n_substeps is small
         t = t0 + j * h
         k1 = f(t, x)

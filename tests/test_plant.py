@@ -162,3 +162,40 @@ def test_measure_gradient_straight_through(quantum, noise_std):
     p = presets.plant_params(quantum=quantum, noise_std=noise_std)
     for y in (0.0, 1.234567e-3, -7.7e-7):
         assert float(jax.grad(lambda yy: measure(p, yy, 0.3))(jnp.asarray(y))) == 1.0
+
+
+def _plain_rk4(p, t0, x, u, force_actuator):
+    """rk4_period's arithmetic on `derivatives` itself, so JAX differentiates it by its own rules."""
+    from jaxslider.plant import derivatives
+    h = DT / NSUB
+    for j in range(NSUB):
+        t = t0 + j * h
+        k1 = derivatives(p, t, x, u, force_actuator)
+        k2 = derivatives(p, t + 0.5 * h, x + 0.5 * h * k1, u, force_actuator)
+        k3 = derivatives(p, t + 0.5 * h, x + 0.5 * h * k2, u, force_actuator)
+        k4 = derivatives(p, t + h, x + h * k3, u, force_actuator)
+        x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+@pytest.mark.parametrize("force_actuator", [False, True])
+@pytest.mark.parametrize("name", list(PLANTS))
+def test_stage_vjp_matches_autodiff_and_central_differences(name, force_actuator):
+    """rk4_period's reverse mode (the hand-written stage VJP, plant._stage_bwd) against JAX's own
+    rules applied to `derivatives`, in x, u, the plant parameters and t0; and one direction against
+    central differences of the forward map, which involves no derivative code at all."""
+    p = PLANTS[name]
+    x = jnp.array([1.3e-3, 4e-3, 0.02])  # off-centre, moving, current flowing: every partial nonzero
+    u, t0 = jnp.asarray(1.7), jnp.asarray(0.0123)
+    ct = jnp.array([0.7, -1.1e-3, 2.3e-2])  # cotangents of the same order as the state's derivatives
+    fa = force_actuator
+    hand = jax.vjp(lambda p, t0, x, u: rk4_period(p, t0, x, u, DT, NSUB, fa), p, t0, x, u)[1](ct)
+    auto = jax.vjp(lambda p, t0, x, u: _plain_rk4(p, t0, x, u, fa), p, t0, x, u)[1](ct)
+    for a, b in zip(jax.tree.leaves(hand), jax.tree.leaves(auto)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15 * float(jnp.max(jnp.abs(b))))
+    # <ct, d rk4 / dx . dx>, by central differences (the map is smooth: error ~ h^2 ~ 1e-12 relative)
+    dx = jnp.array([1e-4, 2e-3, 1e-2])
+    f = lambda s: jnp.dot(ct, rk4_period(p, t0, x + s * dx, u, DT, NSUB, fa))
+    s = 1e-3
+    fd = (f(s) - f(-s)) / (2 * s)
+    np.testing.assert_allclose(jnp.dot(hand[2], dx), fd, rtol=1e-7)
