@@ -33,23 +33,10 @@ VARIANTS = ("base", "block0", "block25", "block250", "jax_stage", "linear_plant"
 
 
 def _jax_stage_rule(P):
-    """rk4_period differentiated by JAX (each stage under jax.checkpoint: recomputed, not stored),
-    as before the hand-written stage VJP of plant._stage_bwd."""
+    """plant._stage differentiated by JAX under jax.checkpoint (recomputed, not stored), as before
+    the hand-written stage VJP of plant._stage_bwd."""
     import jax
-
-    def rk4_period(p, t0, x, u, dt, n_substeps, force_actuator=False):
-        h = dt / n_substeps
-        f = jax.checkpoint(lambda t, x: P.derivatives(p, t, x, u, force_actuator), prevent_cse=False)
-        for j in range(n_substeps):
-            t = t0 + j * h
-            k1 = f(t, x)
-            k2 = f(t + 0.5 * h, x + 0.5 * h * k1)
-            k3 = f(t + 0.5 * h, x + 0.5 * h * k2)
-            k4 = f(t + h, x + h * k3)
-            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        return x
-
-    return rk4_period
+    return jax.checkpoint(P.derivatives, static_argnums=(4,), prevent_cse=False)
 
 
 def child(args) -> dict:
@@ -67,7 +54,7 @@ def child(args) -> dict:
         if part.startswith("block"):
             block = int(part[5:])
         elif part == "jax_stage":
-            S.rk4_period = _jax_stage_rule(P)
+            P._stage = _jax_stage_rule(P)
         elif part == "linear_plant":
             def linear(p, t0, x, u, dt, n_substeps, force_actuator=False):
                 y, v, i = x[0], x[1], x[2]
