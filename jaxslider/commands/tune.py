@@ -170,7 +170,7 @@ def run(args) -> int:
               f"{m['max_abs_u']:9.3g}{m['chatter']:9.3g}{m['diverged']:>6d}/{m['n']}")
     u_max = float(plant.u_max)
     print(f"(loss: tuning objective, tuning/objective.py; RMS of y - r after {args.settle:g} s; driver limit "
-          f"{u_max:g} V; chatter: RMS of the period-to-period change of u; evaluation {t_eval:.0f} s)")
+          f"{u_max:g} V; chatter: RMS of the period-to-period change of u; the evaluation took {t_eval:.0f} s)")
 
     from ..gainsfile import write_gains_file
     test = rows.get(("test", "after"))
