@@ -30,7 +30,6 @@ uninterrupted one.
 from __future__ import annotations
 
 import functools
-import json
 import math
 import os
 import time
@@ -41,16 +40,15 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxslider.atomic import atomic_write
 from jaxslider.gains import GAIN_SPECS
 from jaxslider.ranges import Range
 
+from .checkpoint import (CHECKPOINT_FILE, HIST_INTS, HIST_SCALARS, empty_history, fingerprint, gains_dict,
+                         load_checkpoint, save_checkpoint)
 from .objective import Objective, batch_terms, loss_and_grad
 from .sampling import TRAIN, VALIDATION, Realizations, realization_set
 
 BOUND_MARGIN = 1e-3  # fraction of a bounded range's width by which a start on a closed bound is moved inside
-CHECKPOINT_FILE = "checkpoint.npz"
-CHECKPOINT_FORMAT = "jaxslider.tune-checkpoint/1"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -199,18 +197,8 @@ class TuneResult(NamedTuple):
     free: tuple  # names of the tuned gains
 
 
-_HIST_SCALARS = ("iteration", "train_loss", "val_loss", "grad_norm", "train_diverged", "val_diverged", "elapsed")
-
-
-def _empty_history(fields) -> dict:
-    h = {k: [] for k in _HIST_SCALARS}
-    h["gains"] = {k: [] for k in fields}
-    return h
-
-
 def _history_arrays(h: dict) -> History:
-    ints = ("iteration", "train_diverged", "val_diverged")
-    return History(**{k: np.asarray(h[k], dtype=np.int64 if k in ints else np.float64) for k in _HIST_SCALARS},
+    return History(**{k: np.asarray(h[k], dtype=np.int64 if k in HIST_INTS else np.float64) for k in HIST_SCALARS},
                    gains={k: np.asarray(v, np.float64) for k, v in h["gains"].items()})
 
 
@@ -308,20 +296,20 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
 
     z = to_unconstrained(start, transforms)
     opt_state = opt.init(z)
-    state = dict(k=0, best_val=math.inf, best_iter=-1, best=_gains_dict(start), since=0, stopped="", elapsed=0.0)
-    hist = _empty_history(fields)
-    meta = _fingerprint(gains0, plant, config, specs, objective, train, val, freeze, bounds, clip_norm, patience,
+    state = dict(k=0, best_val=math.inf, best_iter=-1, best=gains_dict(start), since=0, stopped="", elapsed=0.0)
+    hist = empty_history(fields)
+    meta = fingerprint(gains0, plant, config, specs, objective, train, val, freeze, bounds, clip_norm, patience,
                         validate_every, rollout_checkpoint, opt_state, learning_rate if optimizer is None else None)
     path = os.path.join(checkpoint_dir, CHECKPOINT_FILE) if checkpoint_dir else None
     if path and resume and os.path.exists(path):
-        z, opt_state, state, hist = _load_checkpoint(path, meta, z, opt_state, fields)
+        z, opt_state, state, hist = load_checkpoint(path, meta, z, opt_state, fields)
         if state["stopped"] == "iterations":  # a finished run may be given more iterations
             state["stopped"] = ""
 
     def save():
         if path:
             os.makedirs(checkpoint_dir, exist_ok=True)
-            _save_checkpoint(path, meta, z, opt_state, state, hist)
+            save_checkpoint(path, meta, z, opt_state, state, hist)
 
     t_start = time.perf_counter() - state["elapsed"]
     bar = None
@@ -331,7 +319,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     try:
         while state["k"] < iterations and not state["stopped"]:
             k = state["k"]
-            gains_k = _gains_dict(from_unconstrained(z, transforms))
+            gains_k = gains_dict(from_unconstrained(z, transforms))
             z_new, opt_new, loss, gnorm, ndiv = step(z, opt_state, train)
             v_loss, v_div = math.nan, -1
             if k % validate_every == 0:
@@ -351,7 +339,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
             state["elapsed"] = time.perf_counter() - t_start
             record = dict(iteration=k, train_loss=loss, val_loss=v_loss, grad_norm=gnorm,
                           train_diverged=int(ndiv), val_diverged=v_div, elapsed=state["elapsed"])
-            for name in _HIST_SCALARS:
+            for name in HIST_SCALARS:
                 hist[name].append(record[name])
             for name in fields:
                 hist["gains"][name].append(gains_k[name])
@@ -379,10 +367,6 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                       stopped=state["stopped"], free=free)
 
 
-def _gains_dict(gains) -> dict:
-    return {k: float(v) for k, v in gains._asdict().items()}
-
-
 def _check_names(names, fields, what: str) -> tuple:
     if isinstance(names, str):
         names = tuple(n.strip() for n in names.split(",") if n.strip())
@@ -396,65 +380,3 @@ def _check_names(names, fields, what: str) -> tuple:
 def _check_int(name, v, low):
     if isinstance(v, bool) or int(v) != v or v < low:
         raise ValueError(f"{name} = {v!r} must be an integer >= {low}")
-
-
-# ---------------------------------------------------------------------------------------------
-# Checkpoints
-
-
-def _fingerprint(gains0, plant, config, specs, objective, train, val, freeze, bounds, clip_norm, patience,
-                 validate_every, rollout_checkpoint, opt_state, learning_rate) -> dict:
-    """What must be equal for a checkpoint to be resumed (everything except the iteration budget)."""
-    digest = lambda r: [np.asarray(x).tolist() for x in jax.tree.leaves(r)]
-    return dict(
-        gains_type=type(gains0).__name__, gains0=_gains_dict(gains0),
-        plant={k: float(v) for k, v in plant._asdict().items()}, config=repr(config),
-        specs={k: repr(v) for k, v in specs.items()}, objective=repr(objective),
-        train=digest(train), val=digest(val), freeze=list(freeze),
-        bounds={k: [float(b) for b in v] for k, v in (bounds or {}).items()}, clip_norm=clip_norm,
-        patience=patience, validate_every=validate_every, rollout_checkpoint=rollout_checkpoint,
-        optimizer_state=str(jax.tree.structure(opt_state)),
-        optimizer_leaves=[list(np.shape(x)) for x in jax.tree.leaves(opt_state)], learning_rate=learning_rate)
-
-
-def _save_checkpoint(path, meta, z, opt_state, state, hist) -> None:
-    arrays = {"format": np.asarray(CHECKPOINT_FORMAT), "meta": np.asarray(json.dumps(meta, sort_keys=True)),
-              "state": np.asarray(json.dumps({k: v for k, v in state.items()}, sort_keys=True))}
-    for k, v in z._asdict().items():
-        arrays[f"z.{k}"] = np.asarray(v)
-    for i, leaf in enumerate(jax.tree.leaves(opt_state)):
-        arrays[f"opt.{i}"] = np.asarray(leaf)
-    for k in _HIST_SCALARS:
-        arrays[f"hist.{k}"] = np.asarray(hist[k], np.float64)
-    for k, v in hist["gains"].items():
-        arrays[f"hist.gains.{k}"] = np.asarray(v, np.float64)
-    atomic_write(path, lambda f: np.savez(f, **arrays), binary=True)
-
-
-def _load_checkpoint(path, meta, z_fresh, opt_fresh, fields):
-    with np.load(path, allow_pickle=False) as f:
-        data = {k: f[k] for k in f.files}
-    if str(data.get("format", "")) != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} file")
-    saved = json.loads(str(data["meta"]))
-    want = json.loads(json.dumps(meta, sort_keys=True))
-    for key in sorted(set(saved) | set(want)):
-        if saved.get(key) != want.get(key):
-            raise ValueError(f"{path}: checkpoint was written with a different '{key}'; "
-                             f"resume with the same settings or start afresh")
-    state = json.loads(str(data["state"]))
-    z = type(z_fresh)(**{k: jnp.asarray(data[f"z.{k}"], jnp.float64) for k in fields})
-    leaves, treedef = jax.tree.flatten(opt_fresh)
-    restored = []
-    for i, fresh in enumerate(leaves):
-        a = data[f"opt.{i}"]
-        restored.append(jnp.asarray(a, dtype=jnp.asarray(fresh).dtype))
-    opt_state = jax.tree.unflatten(treedef, restored)
-    hist = _empty_history(fields)
-    for k in _HIST_SCALARS:
-        hist[k] = data[f"hist.{k}"].tolist()
-        if k in ("iteration", "train_diverged", "val_diverged"):
-            hist[k] = [int(x) for x in hist[k]]
-    for k in fields:
-        hist["gains"][k] = data[f"hist.gains.{k}"].tolist()
-    return z, opt_state, state, hist
