@@ -1,21 +1,46 @@
 """The `jaxslider` command line. Each verb lives in `jaxslider/commands/<verb>.py` and exposes
-``register(subparsers)``; bad input exits with code 2 and a one-line message, no traceback."""
+``register(subparsers)``; bad input exits with code 2 and a one-line message, no traceback.
+
+Exit codes: 0 done; 1 the rollout diverged (RolloutError); 2 bad input (nothing written);
+70 an internal error (a bug: one line, the traceback only with JAXSLIDER_TRACEBACK=1); 130 interrupted.
+"""
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import re
 import sys
 
 VERBS = ("simulate", "gains", "validate", "export", "tune", "robustness", "bench")
+EXIT_INTERNAL = 70  # EX_SOFTWARE
+
+# '-1e-4', '-.5', '-3', '-inf', '-nan' are values, not options (argparse's own matcher misses the
+# exponent form, so `--dt -1e-4` read as an option); the value is then refused by its range
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 
 
 class CLIError(Exception):
     """Bad input: printed as one line, exit code 2."""
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (`jaxslider VERB: error: ...`), exit code 2.
+    Its subparsers are of the same class (add_subparsers passes it on)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER
+
+    def error(self, message):
+        message = " ".join(str(message).split())
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="jaxslider", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="jaxslider", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+    parser.verbs = sub.choices  # {verb: its parser}
     for verb in VERBS:
         try:
             module = importlib.import_module(f"jaxslider.commands.{verb}")
@@ -27,22 +52,51 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _verb(argv) -> str:
+    """The verb named in argv, for messages printed before argparse has run."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    return next((a for a in args if a in VERBS), "")
+
+
 def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    from .simulate import RolloutError
-    try:
-        return int(args.func(args) or 0)
-    except (CLIError, ValueError, KeyError, OSError) as exc:
-        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"jaxslider {args.verb}: error: {msg}", file=sys.stderr)
-        return 2
-    except RolloutError as exc:
-        print(f"jaxslider {args.verb}: {exc}", file=sys.stderr)
-        return 1
+    label = "jaxslider"
+    try:  # Ctrl-C while JAX and the verbs are imported is an interrupt too, not a traceback
+        label = f"jaxslider {_verb(argv)}".rstrip()
+        parser = build_parser()
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # said by the verb's parser, so the message names the verb
+            parser.verbs[args.verb].error(f"unrecognized arguments: {' '.join(extra)}")
+        label = f"jaxslider {args.verb}"
+        from .simulate import RolloutError
+        try:
+            return int(args.func(args) or 0)
+        except BrokenPipeError:
+            raise
+        except (CLIError, ValueError, KeyError, OSError) as exc:
+            msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+            msg = " ".join(str(msg).split())  # one line, whatever the message held
+            print(f"{label}: error: {msg}", file=sys.stderr)
+            return 2
+        except RolloutError as exc:
+            print(f"{label}: {' '.join(str(exc).split())}", file=sys.stderr)
+            return 1
     except KeyboardInterrupt:
-        print(f"jaxslider {args.verb}: interrupted", file=sys.stderr)
+        print(f"{label}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of stdout went away (`| head`): nothing more to say
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except OSError:
+            pass
+        return 0
+    except Exception as exc:  # a bug: one line for the user; the traceback on request
+        if os.environ.get("JAXSLIDER_TRACEBACK"):
+            raise
+        text = " ".join(str(exc).split())
+        text = text if len(text) <= 300 else text[:297] + "..."
+        print(f"{label}: internal error: {type(exc).__name__}: {text} "
+              f"(please report it; JAXSLIDER_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ Equation numbers refer to the paper; PAPER-NOTES n to ``shared/PAPER-NOTES.md``.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -23,7 +24,8 @@ import numpy as np
 import scipy.linalg
 
 from .gains import Gains
-from .kernel import ShapeConfig, ShapeState, generalized_gaussian, shape_init, shape_update
+from .ranges import Range
+from .kernel import ShapeConfig, ShapeState, generalized_gaussian, shape_init, shape_update, validate_shape
 from .reference import RefSample
 
 
@@ -65,26 +67,62 @@ class ControllerConfig:
     shape: ShapeConfig = field(default_factory=ShapeConfig)
 
     def __post_init__(self):
-        for name, allowed in (("surface", SURFACES), ("differentiator", DIFFERENTIATORS),
-                              ("force_to_voltage", FORCE_TO_VOLTAGE), ("centres", CENTRES),
-                              ("ideal_init", IDEAL_INIT)):
-            v = getattr(self, name)
-            if v not in allowed:
-                raise ValueError(f"controller {name} = '{v}' is unknown (allowed: {', '.join(allowed)})")
-        for name in ("dt", "m", "R", "L", "a_hat"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"controller {name} = {v!r} must be finite and > 0")
-        for name in ("c", "k", "b_hat", "k_hat", "eps_norm"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"controller {name} = {v!r} must be finite and >= 0")
-        if self.n_centres < 1:
-            raise ValueError(f"controller n_centres = {self.n_centres} must be >= 1")
-        if self.centres == "grid" and math.isqrt(self.n_centres) ** 2 != self.n_centres:
-            raise ValueError(f"controller n_centres = {self.n_centres} must be a perfect square for a grid")
-        if any(not (math.isfinite(s) and s > 0) for s in self.state_scale):
-            raise ValueError(f"controller state_scale = {self.state_scale} must be finite and > 0")
+        validate_controller(self)
+
+
+MAX_CENTRES = 65536  # a 256 x 256 grid: the dictionary, the weights and a gains file's list stay small
+
+# allowed ranges of the numeric settings: the one check for --set, gains files and Python
+CONTROLLER_SPECS: dict[str, Range] = {
+    "dt": Range("s", 0.0), "m": Range("kg", 0.0), "c": Range("N s/m", 0.0, low_open=False),
+    "k": Range("N/m", 0.0, low_open=False), "R": Range("ohm", 0.0), "L": Range("H", 0.0),
+    "a_hat": Range("N/A", 0.0), "b_hat": Range("N/A", 0.0, low_open=False), "k_hat": Range("1/m", 0.0, low_open=False),
+    "n_centres": Range("-", 1.0, MAX_CENTRES, low_open=False, high_open=False, integer=True),
+    "grid_extent": Range("normalised", 0.0), "centre_seed": Range("-", 0.0, low_open=False, integer=True),
+    "eps_norm": Range("-", 0.0, low_open=False),
+}
+_PAIR_SPECS = {"state_offset": Range("m, m/s"), "state_scale": Range("m, m/s", 0.0)}
+_CHOICES = {"surface": SURFACES, "differentiator": DIFFERENTIATORS, "force_to_voltage": FORCE_TO_VOLTAGE,
+            "centres": CENTRES, "ideal_init": IDEAL_INIT}
+
+
+def validate_controller(cfg: "ControllerConfig") -> None:
+    """Raise ValueError naming the first setting of cfg (or of cfg.shape) of the wrong type or range."""
+    for name, allowed in _CHOICES.items():
+        v = getattr(cfg, name)
+        if not isinstance(v, str) or v not in allowed:
+            raise ValueError(f"controller.{name} = {v!r} is unknown (allowed: {', '.join(allowed)})")
+    if not isinstance(cfg.compensation, (bool, np.bool_)):
+        raise ValueError(f"controller.compensation = {cfg.compensation!r} must be true or false")
+    for name, rng in CONTROLLER_SPECS.items():
+        v = getattr(cfg, name)
+        if rng.integer:
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral):
+                raise ValueError(f"controller.{name} = {v!r} must be an integer in {rng.describe()[len('integer in '):]}")
+            if not rng.low <= v <= rng.high:  # both closed; exact for integers of any size
+                raise ValueError(f"controller.{name} = {v} is outside its allowed range {rng.describe()}")
+        else:
+            _real(f"controller.{name}", v, rng)
+    for name, rng in _PAIR_SPECS.items():
+        v = getattr(cfg, name)
+        if not isinstance(v, (tuple, list)) or len(v) != 2:
+            raise ValueError(f"controller.{name} = {v!r} must be 2 numbers (y [m], v [m/s])")
+        for i, x in enumerate(v):
+            _real(f"controller.{name}[{i}]", x, rng)
+    if cfg.centres == "grid" and math.isqrt(cfg.n_centres) ** 2 != cfg.n_centres:
+        raise ValueError(f"controller.n_centres = {cfg.n_centres} must be a perfect square for a grid")
+    if not isinstance(cfg.shape, ShapeConfig):
+        raise ValueError(f"controller.shape = {cfg.shape!r} must be a ShapeConfig")
+    validate_shape(cfg.shape)
+
+
+def _real(field_name: str, v, rng: Range) -> float:
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+        raise ValueError(f"{field_name} = {v!r} must be a number in {rng.describe()}")
+    try:
+        return rng.check(field_name, v)
+    except OverflowError:
+        raise ValueError(f"{field_name} = {v} is too large (allowed: {rng.describe()})") from None
 
 
 def dictionary(cfg: ControllerConfig) -> np.ndarray:

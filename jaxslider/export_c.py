@@ -21,7 +21,7 @@ import math
 import os
 import re
 
-from .atomic import atomic_write
+from .atomic import atomic_write_many
 from .realtime import Controller
 
 HEADER_NAME = "jaxslider_ctrl.h"
@@ -484,13 +484,24 @@ def c_sources(obj: dict, source: str = "") -> dict[str, str]:
 
 
 def write_c(obj: dict, out_dir, source: str = "") -> list[str]:
-    """Write jaxslider_ctrl.h and jaxslider_ctrl.c into out_dir (created if absent), each atomically.
+    """Write jaxslider_ctrl.h and jaxslider_ctrl.c into out_dir (created if absent), both or
+    neither (`atomic_write_many`: on a failure the files there before are left as they were).
     Returns the paths written."""
     files = c_sources(obj, source)
+    out_dir = os.fspath(out_dir)
+    created, d = [], os.path.abspath(out_dir)
+    while not os.path.exists(d):  # the folders this call makes, innermost first
+        created.append(d)
+        d = os.path.dirname(d)
     os.makedirs(out_dir, exist_ok=True)
-    paths = []
-    for name, text in files.items():
-        path = os.path.join(out_dir, name)
-        atomic_write(path, lambda f, t=text: f.write(t))
-        paths.append(path)
+    paths = [os.path.join(out_dir, name) for name in files]
+    try:
+        atomic_write_many([(path, (lambda f, t=text: f.write(t)), False) for path, text in zip(paths, files.values())])
+    except BaseException:
+        for d in created:  # remove what this call made (empty: the writes left nothing)
+            try:
+                os.rmdir(d)
+            except OSError:
+                break
+        raise
     return paths

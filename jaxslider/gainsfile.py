@@ -18,12 +18,14 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from . import strictload
 from .atomic import atomic_write
-from .controller import CENTRES, DIFFERENTIATORS, FORCE_TO_VOLTAGE, IDEAL_INIT, SURFACES, ControllerConfig, dictionary
+from .controller import CENTRES, MAX_CENTRES, DIFFERENTIATORS, FORCE_TO_VOLTAGE, IDEAL_INIT, SURFACES, ControllerConfig, dictionary
 from .gains import GAIN_SPECS, Gains, make_gains
 from .kernel import ShapeConfig
 from .ranges import Range
 from .reference import Reference
+from .strictload import HugeInt, NonFinite, StrictDict
 
 SCHEMA = "jaxslider.gains/1"
 _INF = math.inf
@@ -150,24 +152,10 @@ def check_layout_complete() -> None:
 # --------------------------------------------------------------------------------------------
 # Strict parsing
 
-class _NonFinite:
-    """What a NaN/Infinity literal parses to, so that the check can name the field."""
-
-    def __init__(self, text):
-        self.text = text
-
-
-class _Obj(dict):
-    duplicate: str | None = None
-
-
-def _pairs(pairs):
-    out = _Obj()
-    for k, v in pairs:
-        if k in out and out.duplicate is None:
-            out.duplicate = k
-        out[k] = v
-    return out
+# the strict reader's markers (jaxslider/strictload.py), under the names this module has used
+_NonFinite = NonFinite
+_Obj = StrictDict
+_pairs = strictload._pairs
 
 
 def _show(v) -> str:
@@ -209,6 +197,8 @@ def _is_number(v) -> bool:
 
 
 def _check_number(where: str, v, rng: Range | None) -> float:
+    if isinstance(v, HugeInt):
+        raise GainsFileError(f"{where} = {_show(v)} is too large{'' if rng is None else f' (allowed: {rng.describe()})'}")
     if isinstance(v, _NonFinite) or (_is_number(v) and not math.isfinite(v)):
         raise GainsFileError(f"{where} = {_show(v)} is not a finite number")
     if not _is_number(v):
@@ -221,6 +211,8 @@ def _check_number(where: str, v, rng: Range | None) -> float:
 
 
 def _check_integer(where: str, v, rng: Range | None) -> int:
+    if isinstance(v, HugeInt):
+        raise GainsFileError(f"{where} = {_show(v)} is too large{'' if rng is None else f' (allowed: {rng.describe()})'}")
     if isinstance(v, _NonFinite) or not isinstance(v, int) or isinstance(v, bool):
         what = "a number with a fraction or exponent" if isinstance(v, (float, _NonFinite)) else _type_name(v)
         raise GainsFileError(f"{where} = {_show(v)} is {what}, expected an integer")
@@ -308,6 +300,8 @@ def parse_gains_dict(obj: Any) -> GainsFile:
     if sh["gamma_max"] < sh["gamma_min"]:
         raise GainsFileError(f"controller.shape.gamma_max = {_fmt(sh['gamma_max'])} is below controller.shape.gamma_min = {_fmt(sh['gamma_min'])}")
     kn = c["kernel"]
+    if kn["n_centres"] > MAX_CENTRES:
+        raise GainsFileError(f"controller.kernel.n_centres = {kn['n_centres']} is more than the largest allowed, {MAX_CENTRES}")
     if kn["recipe"] == "grid" and math.isqrt(kn["n_centres"]) ** 2 != kn["n_centres"]:
         raise GainsFileError(f"controller.kernel.n_centres = {kn['n_centres']} must be a perfect square with recipe 'grid'")
     try:
@@ -348,19 +342,9 @@ def read_gains_file(path) -> GainsFile:
     """Load and strictly check a gains file; raises `GainsFileError` with a one-line message."""
     path = os.fspath(path)
     try:
-        with open(path, "rb") as f:
-            raw = f.read()
-    except OSError as exc:
-        raise GainsFileError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8")
-        obj = json.loads(text, parse_constant=_NonFinite, object_pairs_hook=_pairs)
-    except UnicodeDecodeError as exc:
-        raise GainsFileError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    except json.JSONDecodeError as exc:
-        raise GainsFileError(f"{path}: not valid JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})") from None
-    except RecursionError:
-        raise GainsFileError(f"{path}: not valid JSON: nested too deeply") from None
+        obj = strictload.read_json(path)
+    except strictload.StrictLoadError as exc:
+        raise GainsFileError(str(exc)) from None
     try:
         return parse_gains_dict(obj)
     except GainsFileError as exc:
@@ -465,7 +449,7 @@ def write_gains_file(path, gains: Gains, controller: ControllerConfig, reference
     obj = gains_file_dict(gains, controller, reference, provenance)
     parse_gains_dict(obj)  # names the first bad field (NaN, range, type, centres)
     text = dumps(obj)
-    back = parse_gains_dict(json.loads(text, parse_constant=_NonFinite, object_pairs_hook=_pairs))
+    back = parse_gains_dict(strictload.loads(text))
     if back.controller != controller or back.reference != reference:
         raise GainsFileError("the controller settings would not read back identically")
     atomic_write(path, lambda f: _write_text(f, text))

@@ -7,12 +7,16 @@ distance with the "double where" pattern, so neither the value nor any derivativ
 from __future__ import annotations
 
 import functools
+import numbers
 import operator
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.special import digamma, gammaln
+
+from .ranges import Range
 
 
 def shape_factor(gamma):
@@ -127,6 +131,33 @@ class ShapeConfig(NamedTuple):
     min_rate: float = 1e-4  # floor of the averaging rate 1/count: forgetting after 1/min_rate samples
     gamma_min: float = 0.3  # gamma is kept in [gamma_min, gamma_max]: K(gamma) only spans (1.8, inf)
     gamma_max: float = 8.0
+
+
+# allowed ranges of the shape settings (the one check for --set, gains files and Python)
+SHAPE_SPECS = {
+    "prior_count": Range("samples", 0.0, low_open=False),
+    "min_rate": Range("-", 0.0, 1.0, low_open=False, high_open=False),
+    "gamma_min": Range("-", 0.0),
+    "gamma_max": Range("-", 0.0),
+}
+
+
+def validate_shape(cfg: ShapeConfig) -> None:
+    """Raise ValueError naming the first shape setting of the wrong type or outside its range."""
+    for name in ("adapt_sigma", "adapt_gamma"):
+        v = getattr(cfg, name)
+        if not isinstance(v, (bool, np.bool_)):
+            raise ValueError(f"shape.{name} = {v!r} must be true or false")
+    for name, rng in SHAPE_SPECS.items():
+        v = getattr(cfg, name)
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+            raise ValueError(f"shape.{name} = {v!r} must be a number in {rng.describe()}")
+        try:
+            rng.check(f"shape.{name}", v)
+        except OverflowError:
+            raise ValueError(f"shape.{name} = {v} is too large (allowed: {rng.describe()})") from None
+    if not cfg.gamma_max >= cfg.gamma_min:
+        raise ValueError(f"shape.gamma_max = {cfg.gamma_max:g} is below shape.gamma_min = {cfg.gamma_min:g}")
 
 
 def shape_init(sigma0, gamma0, dim: int, cfg: ShapeConfig) -> ShapeState:

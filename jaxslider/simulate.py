@@ -10,6 +10,8 @@ over the period with that input held (zero-order hold, RK4).
 from __future__ import annotations
 
 import math
+import numbers
+import os
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -38,23 +40,101 @@ class SimConfig:
     law: str = "smc"  # control law: 'smc' (the paper's, controller.py) or 'pid' (baseline.py)
 
     def __post_init__(self):
-        if not (math.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"duration = {self.duration!r} must be finite and > 0 [s]")
-        if self.n_substeps < 1:
-            raise ValueError(f"n_substeps = {self.n_substeps} must be >= 1")
-        if self.max_delay < 0:
-            raise ValueError(f"max_delay = {self.max_delay} must be >= 0 [periods]")
-        if self.law not in LAWS:
-            raise ValueError(f"law = '{self.law}' is unknown (allowed: {', '.join(LAWS)})")
-        if not math.isfinite(self.y0):
-            raise ValueError(f"y0 = {self.y0!r} must be finite [m]")
+        validate_sim_config(self)
 
     @property
     def n_periods(self) -> int:
         return int(round(self.duration / self.controller.dt))
 
 
+MAX_PERIODS = 2**31 - 1  # lax.scan lengths and period indices are int32
+MAX_SUBSTEPS = 100  # n_substeps is unrolled in the compiled step (plant.rk4_period)
+MAX_UNROLL = 100  # lax.scan unroll: the compiled loop body grows with it
+MAX_DELAY = 1000  # as plant.PLANT_SPECS['delay']
+SIGNALS = 21  # float64 values kept per period and run: the Trajectory's 15 and the StepInputs' 6
+
+
+def _int_setting(name: str, v, low: int, high: int) -> int:
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral):
+        raise ValueError(f"sim.{name} = {v!r} must be an integer in [{low}, {high}]")
+    if not low <= v <= high:
+        raise ValueError(f"sim.{name} = {v} is outside its allowed range integer in [{low}, {high}]")
+    return int(v)
+
+
+def validate_sim_config(cfg: "SimConfig") -> None:
+    """Raise ValueError naming the first run setting of the wrong type or range (the controller
+    checks its own settings), or a run of more periods than a rollout can hold."""
+    if not isinstance(cfg.controller, ControllerConfig):
+        raise ValueError(f"sim.controller = {cfg.controller!r} must be a ControllerConfig")
+    if not isinstance(cfg.reference, Reference):
+        raise ValueError(f"sim.reference = {cfg.reference!r} must be a Reference")
+    for name in ("duration", "y0"):
+        v = getattr(cfg, name)
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+            raise ValueError(f"sim.{name} = {v!r} must be a number")
+    if not (math.isfinite(cfg.duration) and cfg.duration > 0):
+        raise ValueError(f"duration = {cfg.duration!r} must be finite and > 0 [s]")
+    if not math.isfinite(cfg.y0):
+        raise ValueError(f"y0 = {cfg.y0!r} must be finite [m]")
+    _int_setting("n_substeps", cfg.n_substeps, 1, MAX_SUBSTEPS)
+    _int_setting("max_delay", cfg.max_delay, 0, MAX_DELAY)
+    _int_setting("unroll", cfg.unroll, 1, MAX_UNROLL)
+    if not isinstance(cfg.force_actuator, (bool, np.bool_)):
+        raise ValueError(f"sim.force_actuator = {cfg.force_actuator!r} must be true or false")
+    if not isinstance(cfg.law, str) or cfg.law not in LAWS:
+        raise ValueError(f"law = {cfg.law!r} is unknown (allowed: {', '.join(LAWS)})")
+    periods = cfg.duration / cfg.controller.dt
+    if not periods <= MAX_PERIODS:  # also inf
+        raise ValueError(f"duration {cfg.duration:g} s at dt {cfg.controller.dt:g} s is {periods:.3g} control "
+                         f"periods, more than a run can hold ({MAX_PERIODS}); lengthen dt or shorten the duration")
+
+
+def memory_limit() -> int:
+    """Bytes a run may use: half of this machine's physical memory (8 GiB where it cannot be read)."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") // 2
+    except (ValueError, OSError, AttributeError):
+        return 8 * 2**30
+
+
+def run_size(config: "SimConfig", runs: int = 1) -> int:
+    """Bytes of the signals of `runs` rollouts of config kept at once (periods x runs x signals x 8)."""
+    return config.n_periods * int(runs) * SIGNALS * 8
+
+
+def check_run_size(config: "SimConfig", runs: int = 1, what: str = "", limit: int | None = None,
+                   fewer: str = "") -> None:
+    """Raise ValueError saying how large the run would be, if its signals cannot fit in `limit`
+    bytes (default `memory_limit()`), before anything is allocated. fewer: a third remedy to name
+    ("run fewer realizations")."""
+    limit = memory_limit() if limit is None else limit
+    size = run_size(config, runs)
+    if size > limit:
+        label = f"{what}: " if what else ""
+        raise ValueError(f"{label}the run would hold {config.n_periods} periods x {runs} run(s) x {SIGNALS} signals "
+                         f"x 8 bytes = {_bytes(size)}, more than the {_bytes(limit)} allowed (half the memory); "
+                         f"lengthen dt ({config.controller.dt:g} s), shorten the duration ({config.duration:g} s)"
+                         f"{' or ' + fewer if fewer else ''}")
+
+
+def _bytes(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
+
+
 LAWS = {"smc": "jaxslider.controller", "pid": "jaxslider.baseline"}
+
+
+def check_law_gains(law: str, gains) -> None:
+    """Raise ValueError if gains are not the kind the control law runs (SMC `Gains` or PID gains)."""
+    from .baseline import PIDGains
+    want = {"smc": Gains, "pid": PIDGains}[law]
+    if not isinstance(gains, want):
+        raise ValueError(f"sim.law = '{law}' runs {want.__name__} ({', '.join(want._fields[:3])}, ...), but the "
+                         f"gains given are {type(gains).__name__}")
 
 
 def control_law(name: str):
@@ -225,6 +305,8 @@ def simulate(gains: Gains, plant: PlantParams, config: SimConfig, key=None) -> T
     """Run one closed-loop rollout (jit-compiled) and check it: raises `RolloutError` on NaN/inf."""
     if key is None:
         key = jax.random.PRNGKey(0)
+    check_law_gains(config.law, gains)
+    check_run_size(config, 1)
     if float(plant.delay) > config.max_delay:
         raise ValueError(f"plant delay = {float(plant.delay):g} periods exceeds config max_delay = {config.max_delay}")
     # Same dtype for every leaf (a Python float or a weak-typed array would compile again).

@@ -124,12 +124,23 @@ class UncertaintySpec:
 def _number(field: str, key: str, v, *, allow_none=False) -> float | None:
     if v is None and allow_none:
         return None
+    from .strictload import HugeInt
+    if isinstance(v, HugeInt):
+        raise SpecError(f"spec {field}: {key} = {v!r} is too large")
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise SpecError(f"spec {field}: {key} = {v!r} must be a number")
-    v = float(v)
+        raise SpecError(f"spec {field}: {key} = {_short(v)} must be a number")
+    try:
+        v = float(v)
+    except OverflowError:
+        raise SpecError(f"spec {field}: {key} = {_short(v)} is too large") from None
     if not math.isfinite(v):
         raise SpecError(f"spec {field}: {key} = {v!r} must be finite")
     return v
+
+
+def _short(v, n: int = 40) -> str:
+    text = repr(v)
+    return text if len(text) <= n else text[:n - 3] + "..."
 
 
 def parse_dist(name: str, entry) -> Dist:
@@ -241,22 +252,32 @@ def parse_spec(data, *, source: str = "spec") -> UncertaintySpec:
 
 
 def load_spec(path) -> UncertaintySpec:
-    """Read a spec file: JSON (any extension) or TOML (``.toml``, via tomllib). SpecError on bad content."""
+    """Read a spec file: JSON (any extension) or TOML (``.toml``, via tomllib). SpecError (one line,
+    starting with the path) on a file that cannot be read or bad content; duplicate keys refused."""
+    from . import strictload
     path = os.fspath(path)
-    with open(path, "rb") as f:
-        raw = f.read()
     if path.endswith(".toml"):
         import tomllib
         try:
+            with open(path, "rb") as f:
+                raw = f.read()
+        except OSError as exc:
+            raise SpecError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        try:
             data = tomllib.loads(raw.decode("utf-8"))
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise SpecError(f"{path}: not valid TOML ({exc})") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+            raise SpecError(f"{path}: not valid TOML ({' '.join(str(exc).split())[:200]})") from None
     else:
         try:
-            data = json.loads(raw.decode("utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise SpecError(f"{path}: not valid JSON ({exc})") from None
-    return parse_spec(data, source=path)
+            data = strictload.read_json(path, nonfinite="float")  # NaN/inf: refused below, naming the field
+        except strictload.StrictLoadError as exc:
+            raise SpecError(str(exc)) from None
+        strictload.raise_duplicates(data, path, SpecError)
+    try:
+        return parse_spec(data, source=path)
+    except SpecError as exc:
+        msg = str(exc)
+        raise SpecError(msg if msg.startswith(path) else f"{path}: {msg}") from None
 
 
 # ---------------------------------------------------------------------------------------------

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import typing
 
 import jax.numpy as jnp
@@ -28,7 +29,67 @@ def add_setup_args(p: argparse.ArgumentParser, default_preset: str = "paper") ->
     p.add_argument("--duration", type=float, metavar="S", help="simulated time [s]")
     p.add_argument("--dt", type=float, metavar="S", help="control period [s]")
     p.add_argument("--y0", type=float, metavar="M", help="initial position offset from r(0) [m]")
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed for sensor noise (default %(default)s)")
+    p.add_argument("--seed", type=seed_int, default=0, help="PRNG seed for sensor noise (default %(default)s)")
+
+
+MAX_SEED = 2**63 - 1  # what jax.random.PRNGKey takes
+
+
+def seed_int(raw: str) -> int:
+    """argparse type of --seed: an integer in [0, 2**63 - 1]."""
+    try:
+        v = int(raw)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{_short(raw)}' is not an integer") from None
+    if not 0 <= v <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"{_short(raw)} is outside its allowed range integer in [0, {MAX_SEED}]")
+    return v
+
+
+def _short(raw: str, n: int = 40) -> str:
+    raw = str(raw)
+    return raw if len(raw) <= n else f"{raw[:n - 3]}... ({len(raw)} characters)"
+
+
+def check_output(option: str, path, suffix: str | None = None, folder: bool = False) -> None:
+    """Refuse, before any work, an output path that cannot be written: empty, wrong suffix, folder
+    absent or not writable, a folder where a file is wanted (folder=True: a folder to create or fill).
+    The message names the option and the path as the user gave it."""
+    if path is None:
+        return
+    path = str(path)
+    if not path.strip():
+        raise ValueError(f"{option} '{path}': empty path")
+    if suffix and not path.endswith(suffix):
+        raise ValueError(f"{option} {path}: must end in {suffix}")
+    target = os.path.abspath(path)
+    if folder:  # created if absent (with its parents): the nearest existing one must be a writable folder
+        existing = target
+        while not os.path.exists(existing):
+            existing = os.path.dirname(existing)
+        if not os.path.isdir(existing):
+            raise ValueError(f"{option} {path}: {existing} exists and is not a folder")
+        if not os.access(existing, os.W_OK | os.X_OK):
+            raise ValueError(f"{option} {path}: folder {existing} is not writable")
+        return
+    parent = os.path.dirname(target)
+    if os.path.isdir(target):
+        raise ValueError(f"{option} {path}: is a folder, expected a file name")
+    if not os.path.isdir(parent):
+        raise ValueError(f"{option} {path}: folder {os.path.dirname(path) or parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{option} {path}: folder {os.path.dirname(path) or parent} is not writable")
+
+
+def check_distinct_outputs(*pairs) -> None:
+    """Refuse two output options naming the same file (the second write would replace the first)."""
+    seen = {}
+    for option, path in pairs:
+        if path:
+            key = os.path.realpath(path)
+            if key in seen:
+                raise ValueError(f"{option} {path}: the same file as {seen[key]}")
+            seen[key] = option
 
 
 def _parse_value(name: str, raw: str, typ):
@@ -38,7 +99,7 @@ def _parse_value(name: str, raw: str, typ):
             return True
         if low in ("0", "false", "no", "off"):
             return False
-        raise ValueError(f"--set {name}: '{raw}' is not a boolean (use true or false)")
+        raise ValueError(f"--set {name}: '{_short(raw)}' is not a boolean (use true or false)")
     if typ is str:
         return raw
     try:
@@ -48,7 +109,7 @@ def _parse_value(name: str, raw: str, typ):
             return tuple(float(x) for x in raw.split(","))
         return float(raw)
     except ValueError:
-        raise ValueError(f"--set {name}: '{raw}' is not a valid {typ.__name__}") from None
+        raise ValueError(f"--set {name}: '{_short(raw)}' is not a valid {typ.__name__}") from None
 
 
 def _field_types(cls) -> dict:
@@ -104,8 +165,11 @@ def apply_overrides(preset: Preset, overrides: list[str]) -> Preset:
             shape_changes[field] = _parse_value(name, raw, _SHAPE_TYPES[field])
         else:
             sim_changes[field] = _parse_value(name, raw, _SIM_TYPES[field])
-    ctrl = dataclasses.replace(ctrl, shape=shape._replace(**shape_changes), **ctrl_changes)
-    cfg = dataclasses.replace(cfg, controller=ctrl, **sim_changes)
+    try:  # ControllerConfig and SimConfig check their settings (the same check as a gains file's)
+        ctrl = dataclasses.replace(ctrl, shape=shape._replace(**shape_changes), **ctrl_changes)
+        cfg = dataclasses.replace(cfg, controller=ctrl, **sim_changes)
+    except ValueError as exc:
+        raise ValueError(f"--set: {exc}") from None
     return Preset(gains, plant, cfg)
 
 
@@ -115,8 +179,13 @@ def setup_from_args(args) -> Preset:
     if getattr(args, "gains", None):
         from ..gainsfile import read_gains_file  # the export issue's strict loader
         gf = read_gains_file(args.gains)
-        preset = preset._replace(gains=gf.gains, config=dataclasses.replace(
-            preset.config, controller=gf.controller, reference=gf.reference))
+        d = getattr(args, "duration", None)
+        duration = {"duration": d} if d is not None and math.isfinite(d) and d > 0 else {}
+        try:  # the file's dt with this run's duration (a period count too large names the file)
+            config = dataclasses.replace(preset.config, controller=gf.controller, reference=gf.reference, **duration)
+        except ValueError as exc:
+            raise ValueError(f"{args.gains}: controller.dt: {exc}") from None
+        preset = preset._replace(gains=gf.gains, config=config)
     if getattr(args, "magnetics", None) == "literal":
         # keep the preset's own error on W' (realistic: x1.2), rescaled to the literal Table 1 magnitude
         from ..presets import magnetic_w_scale
@@ -132,12 +201,15 @@ def setup_from_args(args) -> Preset:
     if args.dt is not None:
         if not (math.isfinite(args.dt) and args.dt > 0):
             raise ValueError(f"--dt = {args.dt} must be finite and > 0 [s]")
-        cfg = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, dt=args.dt))
-    cfg = dataclasses.replace(cfg, **changes)
+        changes["controller"] = dataclasses.replace(cfg.controller, dt=args.dt)
+    cfg = dataclasses.replace(cfg, **changes)  # one check of duration, dt and their number of periods
     if float(plant.delay) > cfg.max_delay:
         cfg = dataclasses.replace(cfg, max_delay=int(plant.delay))
     if cfg.n_periods < 2:
         raise ValueError(f"duration = {cfg.duration:g} s is shorter than two control periods of {cfg.controller.dt:g} s")
+    if cfg.law != "smc":
+        raise ValueError(f"--set sim.law={cfg.law}: this verb runs the SMC gains of the preset or gains file; "
+                         f"the PID baseline is run by `jaxslider robustness --compare pid`")
     from ..gains import validate_gains
     from ..plant import validate_plant
     validate_gains(gains)

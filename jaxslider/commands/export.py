@@ -17,6 +17,8 @@ def register(sub):
 
 
 def run(args) -> int:
+    from .common import check_output
+    check_output("--out", args.out, folder=True)
     gf = read_gains_file(args.gains)
     obj = gains_file_dict(gf.gains, gf.controller, gf.reference, gf.provenance)
     from ..export_c import write_c

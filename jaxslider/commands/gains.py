@@ -4,7 +4,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from .common import _resolve, apply_overrides
+from .common import _resolve, apply_overrides, check_output, seed_int
 from ..gains import validate_gains
 from ..gainsfile import SCHEMA, write_gains_file
 from ..presets import PRESETS, get_preset
@@ -17,13 +17,14 @@ def register(sub):
                    help="override a gain (K1=0), a controller setting (controller.differentiator=filtered) or a "
                         "shape setting (shape.adapt_gamma=true) before writing; repeatable")
     p.add_argument("--dt", type=float, metavar="S", help="control period [s]")
-    p.add_argument("--seed", type=int, help="PRNG seed to record in the provenance")
+    p.add_argument("--seed", type=seed_int, help="PRNG seed to record in the provenance")
     p.add_argument("--note", default="", help="free text to record in the provenance")
     p.add_argument("--out", required=True, metavar="FILE", help="gains file to write (atomically)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    check_output("--out", args.out)
     for item in args.overrides:
         name = item.split("=", 1)[0].strip()
         if "=" in item and _resolve(name)[0] in ("plant", "sim"):

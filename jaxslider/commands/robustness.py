@@ -10,7 +10,7 @@ import os
 import sys
 import time
 
-from .common import add_setup_args, setup_from_args
+from .common import add_setup_args, check_distinct_outputs, check_output, setup_from_args
 
 CONFIGURATIONS = {
     "paper": "Table 1 gains, the preset's controller",
@@ -69,7 +69,7 @@ def register(sub):
                         f"(default {DEFAULT_COMPARE}, with tuned first when --gains is given)")
     p.add_argument("--pid-gains", metavar="FILE", help='PID gains JSON {"kp":..,"ki":..,"kd":..} for pid (default: PID_TUNED_GAINS)')
     p.add_argument("--bound", default="1e-3", metavar="M",
-                   help="|y - r| above this counts as diverged [m] (default %(default)g)")
+                   help="|y - r| above this counts as diverged [m] (default %(default)s)")
     p.add_argument("--out", required=True, metavar="FILE.json", help="report (JSON)")
     p.add_argument("--plot", metavar="FILE.png", help="CDF, error envelope and sensitivity figure")
     p.add_argument("--samples", metavar="FILE.npz", help="also save per-realization parameters and metrics")
@@ -94,8 +94,11 @@ def _configurations(args, preset, names):
         elif name == "tuned":
             from ..gainsfile import read_gains_file
             gf = read_gains_file(args.gains)
-            out.append(Configuration(name, f"{CONFIGURATIONS[name]} ({args.gains})", gf.gains,
-                                     dataclasses.replace(cfg, controller=gf.controller)))
+            try:
+                tuned_cfg = dataclasses.replace(cfg, controller=gf.controller)
+            except ValueError as exc:  # e.g. the file's dt makes too many periods of this run
+                raise _Error(f"{args.gains}: controller.dt: {exc}") from None
+            out.append(Configuration(name, f"{CONFIGURATIONS[name]} ({args.gains})", gf.gains, tuned_cfg))
         elif name == "nocomp":
             out.append(Configuration(name, CONFIGURATIONS[name], gains,
                                      dataclasses.replace(cfg, controller=dataclasses.replace(ctrl, compensation=False))))
@@ -142,9 +145,11 @@ def _finite_or_none(obj):
 
 
 def run(args) -> int:
-    for path, ext in ((args.out, ".json"), (args.plot, ".png"), (args.samples, ".npz")):
-        if path and not path.endswith(ext):
-            raise _Error(f"{path}: must end in {ext}")
+    # every output checked before the run: a bad one leaves nothing written
+    outputs = (("--out", args.out, ".json"), ("--plot", args.plot, ".png"), ("--samples", args.samples, ".npz"))
+    for option, path, ext in outputs:
+        check_output(option, path, ext)
+    check_distinct_outputs(*((o, p) for o, p, _ in outputs))
     args.realizations = _int_option("--realizations", args.realizations, 1)
     if args.devices != "auto":
         args.devices = _int_option("--devices", args.devices, 1)
@@ -170,7 +175,7 @@ def run(args) -> int:
                                    process_id=args.process_id)
     import jax
 
-    from ..atomic import atomic_write
+    from ..atomic import atomic_write_many
     from ..robustness import StudyConfig, run_study, study_keys
     from ..uncertainty import default_spec, load_spec, sample_values
 
@@ -189,6 +194,10 @@ def run(args) -> int:
         raise _Error(f"--devices {args.devices}: a multi-host run must use every device ({len(jax.devices())} "
                      f"over {jax.process_count()} processes)")
     configs = _configurations(args, preset, names)
+    from ..simulate import check_run_size
+    in_flight = max(2, min(args.chunk, -(-args.realizations // args.devices))) * args.devices
+    for c in configs:  # one compiled call holds chunk x devices rollouts of one configuration
+        check_run_size(c.config, in_flight, f"configuration {c.name}", fewer="a smaller --chunk")
     sampled = sample_values(spec, preset.plant, study_keys(args.seed)[0], args.realizations, args.sampling)
     study = StudyConfig(error_bound=args.bound)
     main = jax.process_index() == 0
@@ -208,22 +217,50 @@ def run(args) -> int:
     if not main:
         return 0
     text = json.dumps(report, indent=1, allow_nan=False)
-    atomic_write(args.out, lambda f: f.write(text + "\n"))
-    _print_table(report)
-    print(f"wrote {args.out} ({time.perf_counter() - t0:.1f} s)")
+    writes = [(args.out, lambda f: f.write(text + "\n"), False)]  # all or nothing (atomic_write_many)
     if args.samples:
         import numpy as np
         arrays = {f"param_{k}": np.asarray(v) for k, v in raw["plants"].items()}
         for cname, m in raw["metrics"].items():
             arrays.update({f"{cname}_{k}": np.asarray(v) for k, v in m.items()})
-        atomic_write(args.samples, lambda f: np.savez(f, **arrays), binary=True)
-        print(f"wrote {args.samples}")
+        writes.append((args.samples, lambda f: np.savez(f, **arrays), True))
     if args.plot:
         from ..robustness_plots import figure
-        atomic_write(args.plot, lambda f: figure(report, f, title=f"jaxslider robustness --preset {args.preset}"),
-                     binary=True)
-        print(f"wrote {args.plot}")
+        plotted, note = _plottable(report)
+        title = f"jaxslider robustness --preset {args.preset}"
+        draw = (lambda f: figure(plotted, f, title=title)) if plotted["configurations"] else \
+            (lambda f: _note_figure(f, title, note))
+        writes.append((args.plot, draw, True))
+    atomic_write_many(writes)
+    _print_table(report)
+    print(f"wrote {args.out} ({time.perf_counter() - t0:.1f} s)")
+    for path, _, _ in writes[1:]:
+        print(f"wrote {path}")
+    if args.plot and note:
+        print(note, file=sys.stderr)
     return 0
+
+
+def _plottable(report):
+    """(report for the figure, note): configurations whose every realization diverged have no
+    finite data to draw (matplotlib would warn on the empty panels); they are left out, and said so."""
+    confs = report["configurations"]
+    empty = [n for n, c in confs.items() if "same_as" not in c and not c.get("rms_cdf", {}).get("rms")]
+    if not empty:
+        return report, ""
+    kept = {n: c for n, c in confs.items() if n not in empty and c.get("same_as") not in empty}
+    note = f"note: not in the figure, every realization diverged: {', '.join(empty)}"
+    return {**report, "configurations": kept}, note
+
+
+def _note_figure(f, title: str, note: str) -> None:
+    """The figure when no configuration has a realization left to draw: the note, as text."""
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(8, 2.5))
+    fig.suptitle(title)
+    fig.text(0.5, 0.45, note.removeprefix("note: ").capitalize() + "\n(nothing to draw; see the report)",
+             ha="center", va="center")
+    fig.savefig(f, format="png", dpi=100)
 
 
 def _fmt(v, scale=1.0):

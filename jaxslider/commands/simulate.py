@@ -6,10 +6,10 @@ import dataclasses
 import jax
 import numpy as np
 
-from .common import add_setup_args, setup_from_args
-from ..atomic import atomic_write
+from .common import add_setup_args, check_distinct_outputs, check_output, setup_from_args
+from ..atomic import atomic_write_many
 from ..metrics import summary
-from ..simulate import simulate
+from ..simulate import check_run_size, simulate
 
 
 def register(sub):
@@ -23,9 +23,12 @@ def register(sub):
 
 
 def run(args) -> int:
-    if args.out and not args.out.endswith(".npz"):
-        raise ValueError(f"--out {args.out}: must end in .npz")
+    # every output checked before the run: a bad one leaves nothing written
+    check_output("--out", args.out, ".npz")
+    check_output("--plot", args.plot, ".png")
+    check_distinct_outputs(("--out", args.out), ("--plot", args.plot))
     gains, plant, cfg = setup_from_args(args)
+    check_run_size(cfg, 2)  # with and without compensation
     key = jax.random.PRNGKey(args.seed)
     runs = {}
     for comp in (True, False):
@@ -40,13 +43,15 @@ def run(args) -> int:
         label = "with compensation" if comp else "without compensation"
         print(f"{label:<22}{m['rms_error']:>15.3e}{m['max_error']:>15.3e}{m['max_abs_u']:>13.4g}")
     print("(errors after the first control period)")
-    if args.out:
+    writes = []  # all or nothing (atomic_write_many)
+    if args.out is not None:
         arrays = {k: np.asarray(v) for k, v in primary._asdict().items()}
-        atomic_write(args.out, lambda f: np.savez(f, **arrays), binary=True)
-        print(f"wrote {args.out}")
-    if args.plot:
-        atomic_write(args.plot, lambda f: _save_fig(runs, args, f), binary=True)
-        print(f"wrote {args.plot}")
+        writes.append((args.out, lambda f: np.savez(f, **arrays), True))
+    if args.plot is not None:
+        writes.append((args.plot, lambda f: _save_fig(runs, args, f), True))
+    atomic_write_many(writes)
+    for path, _, _ in writes:
+        print(f"wrote {path}")
     return 0
 
 
