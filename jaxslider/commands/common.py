@@ -206,7 +206,7 @@ def setup_from_args(args) -> Preset:
     if float(plant.delay) > cfg.max_delay:
         cfg = dataclasses.replace(cfg, max_delay=int(plant.delay))
     if cfg.n_periods < 2:
-        raise ValueError(f"duration = {cfg.duration:g} s is shorter than two control periods of {cfg.controller.dt:g} s")
+        raise ValueError(f"duration = {cfg.duration:g} s is shorter than two control periods of dt = {cfg.controller.dt:g} s")
     if cfg.law != "smc":
         raise ValueError(f"--set sim.law={cfg.law}: this verb runs the SMC gains of the preset or gains file; "
                          f"the PID baseline is run by `jaxslider robustness --compare pid`")

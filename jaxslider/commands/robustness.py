@@ -28,13 +28,18 @@ class _Error(ValueError):
     pass
 
 
-def _int_option(name: str, raw, low: int) -> int:
+MAX_REALIZATIONS = 2**20  # the per-realization draws and metrics of 1M realizations: a few hundred MB
+
+
+def _int_option(name: str, raw, low: int, high: int | None = None) -> int:
     try:
         v = int(raw)
     except (TypeError, ValueError):
-        raise _Error(f"{name} '{raw}' is not an integer") from None
-    if v < low:
-        raise _Error(f"{name} = {v} must be >= {low}")
+        shown = raw if len(str(raw)) <= 40 else f"{str(raw)[:37]}..."
+        raise _Error(f"{name} '{shown}' is not an integer") from None
+    if v < low or (high is not None and v > high):
+        shown = v if len(str(v)) <= 40 else f"{str(v)[:12]}... ({len(str(v))} digits)"
+        raise _Error(f"{name} = {shown} must be >= {low}" + (f" and <= {high}" if high is not None else ""))
     return v
 
 
@@ -150,7 +155,7 @@ def run(args) -> int:
     for option, path, ext in outputs:
         check_output(option, path, ext)
     check_distinct_outputs(*((o, p) for o, p, _ in outputs))
-    args.realizations = _int_option("--realizations", args.realizations, 1)
+    args.realizations = _int_option("--realizations", args.realizations, 1, MAX_REALIZATIONS)
     if args.devices != "auto":
         args.devices = _int_option("--devices", args.devices, 1)
     args.chunk = _int_option("--chunk", args.chunk, 2)
@@ -198,7 +203,10 @@ def run(args) -> int:
     in_flight = max(2, min(args.chunk, -(-args.realizations // args.devices))) * args.devices
     for c in configs:  # one compiled call holds chunk x devices rollouts of one configuration
         check_run_size(c.config, in_flight, f"configuration {c.name}", fewer="a smaller --chunk")
-    sampled = sample_values(spec, preset.plant, study_keys(args.seed)[0], args.realizations, args.sampling)
+    try:
+        sampled = sample_values(spec, preset.plant, study_keys(args.seed)[0], args.realizations, args.sampling)
+    except ValueError as exc:  # SpecError: the spec's draws do not fit this plant; name the file
+        raise _Error(f"{args.spec}: {exc}" if args.spec else str(exc)) from None
     study = StudyConfig(error_bound=args.bound)
     main = jax.process_index() == 0
     log = (lambda s: print(s, file=sys.stderr)) if main else None
