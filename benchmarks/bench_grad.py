@@ -10,7 +10,7 @@ ru_maxrss) is that of one gradient alone (it includes JAX itself and compilation
 best of `--repeat` runs after a warm-up (compile) run, as wall time and as this process's CPU time
 (time.process_time; less disturbed by other work on a shared machine); the forward loss and the
 gradient are timed in turns. The loss is `tuning.objective.batch_loss`
-on the realistic preset and `realization_set(plant, 0, N)`; the gradient is jax.value_and_grad of
+on the realistic preset and `realization_set(default_spec('realistic'), plant, 0, N)`; the gradient is jax.value_and_grad of
 it with rollout(..., checkpoint_every=block).
 """
 from __future__ import annotations
@@ -37,14 +37,15 @@ def child(args) -> dict:
     sys.path.insert(0, ROOT)
     from jaxslider import get_preset
     from tuning.objective import Objective, batch_loss
-    from tuning.sampling import realization_set
+    from jaxslider.uncertainty import default_spec
+    from tuning.realizations import realization_set
 
     gains, plant, config = get_preset("realistic")
     # float64 arrays, not Python floats: the finite differences below pass arrays of the same type, so
     # the forward loss compiles once (a weakly typed leaf would compile again for every gain)
     gains = jax.tree.map(lambda a: jax.numpy.asarray(a, jax.numpy.float64), gains)
     cfg = dataclasses.replace(config, duration=args.duration)
-    real = realization_set(plant, 0, args.realizations)
+    real = realization_set(default_spec("realistic"), plant, 0, args.realizations)
     obj = Objective()
     loss = lambda g: batch_loss(g, real, cfg, obj, args.block)
     forward = jax.jit(loss)

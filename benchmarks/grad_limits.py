@@ -70,12 +70,13 @@ def child(args) -> dict:
             raise SystemExit(f"unknown variant part '{part}' (known: {', '.join(VARIANTS)})")
     from jaxslider import get_preset
     from tuning.objective import Objective, batch_loss
-    from tuning.sampling import realization_set
+    from jaxslider.uncertainty import default_spec
+    from tuning.realizations import realization_set
 
     gains, plant, config = get_preset("realistic")
     gains = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), gains)
     cfg = dataclasses.replace(config, duration=args.duration)
-    real = realization_set(plant, 0, args.realizations)
+    real = realization_set(default_spec("realistic"), plant, 0, args.realizations)
     obj = Objective()
     forward = jax.jit(lambda g: batch_loss(g, real, cfg, obj, 0))  # the forward is the same for any block
     grad = jax.jit(jax.value_and_grad(lambda g: batch_loss(g, real, cfg, obj, block)))

@@ -23,7 +23,10 @@ from jaxslider.simulate import rollout
 from tuning.autotune import (BOUND_MARGIN, CHECKPOINT_FILE, autotune, effective_range, from_unconstrained,
                              make_transform, make_transforms, to_unconstrained)
 from tuning.objective import Objective, batch_loss, loss_and_grad
-from tuning.sampling import PERTURBATION, TRAIN, VALIDATION, realization_set, sample_plants
+from jaxslider import uncertainty
+from tuning.realizations import TRAIN, VALIDATION, realization_set
+
+FIXED = uncertainty.UncertaintySpec()  # no draw: every realization is the preset's plant
 
 
 def _g(gains, **values):
@@ -45,16 +48,17 @@ def _fd_plateau(f, x, steps=(1e-2, 1e-3, 1e-4, 1e-5, 1e-6)):
 def test_gradient_matches_central_differences_for_every_gain():
     """A smooth loop (gamma1 = gamma2 = 1; the filtered differentiator and the shape adaptation on, so
     omega_f and eta_gamma matter too), the paper plant with a larger smooth uncertainty (ripple and
-    tanh Coulomb friction, a faster observer) so that every gain moves the loss well above its
-    floating-point noise. AD (reverse mode) against central differences, relative error <= 1e-4."""
+    tanh Coulomb friction, a faster observer: p_eps 0.5, G1 = G2 = 200, without which G1 moves the
+    loss by 2e-9 relative per unit, at the floating-point noise of central differences) so that
+    every gain moves the loss well above its floating-point noise. AD (reverse mode) against central differences, relative error <= 1e-4."""
     gains, plant, _ = get_preset("paper")
     plant = plant._replace(ripple_amp=jnp.asarray(0.02), coulomb=jnp.asarray(0.005), coulomb_v=jnp.asarray(1e-3))
-    gains = _g(gains, gamma1=1.0, gamma2=1.0, p_eps=0.5)
+    gains = _g(gains, gamma1=1.0, gamma2=1.0, p_eps=0.5, G1=200.0, G2=200.0)
     cfg = with_controller(get_preset("paper"), differentiator="filtered",
                           shape=ShapeConfig(adapt_gamma=True)).config
     cfg = dataclasses.replace(cfg, duration=0.03)
     obj = Objective(settle=0.01)
-    real = realization_set(plant, 0, 2)
+    real = realization_set(FIXED, plant, 0, 2)
     loss = jax.jit(lambda g: batch_loss(g, real, cfg, obj))
     grad = jax.jit(jax.grad(lambda g: batch_loss(g, real, cfg, obj)))(gains)
     assert isinstance(grad, Gains)
@@ -77,7 +81,7 @@ def cold_start():
     gains, plant, cfg = get_preset("paper")
     cfg = dataclasses.replace(cfg, duration=0.02)  # 200 periods; block 7 leaves a remainder of 4
     obj = Objective(settle=0.005)
-    real = realization_set(plant, 0, 2)
+    real = realization_set(FIXED, plant, 0, 2)
     fns = {block: jax.jit(lambda g, r, block=block: loss_and_grad(g, r, cfg, obj, block)) for block in (0, 7)}
     traj = jax.jit(lambda g: rollout(g, plant, cfg, real.keys[0]))(gains)
     return gains, real, fns, traj, obj
@@ -123,24 +127,31 @@ def test_a_diverged_realization_costs_its_penalty_and_no_gradient(cold_start):
 # Realizations
 
 
-def test_sample_plants_perturbs_only_the_documented_fields_within_their_spread():
+def test_tune_realizations_are_the_uncertainty_specs_draws_and_held_out_is_the_studys_sample():
+    from jaxslider import robustness
+    from tuning.realizations import study_set
     _, plant, _ = get_preset("realistic")
-    ps = sample_plants(plant, jax.random.PRNGKey(3), 64)
+    spec = uncertainty.default_spec("realistic")
+    key = jax.random.fold_in(jax.random.PRNGKey(3), TRAIN)
+    tr = realization_set(spec, plant, 3, 16, TRAIN)
+    k_plants, k_noise = jax.random.split(key)
+    want = uncertainty.sample_plants(plant, k_plants, 16, spec)
     for name in plant._fields:
-        v, base = np.asarray(getattr(ps, name)), float(getattr(plant, name))
-        assert v.shape == (64,), name
-        if name not in PERTURBATION:
-            assert np.all(v == base) or (np.isinf(base) and np.all(np.isinf(v))), name
-            continue
-        kind, a = PERTURBATION[name]
-        dev = v / base - 1 if kind == "rel" else v - base
-        assert np.all(np.abs(dev) <= a) and np.std(dev) > a / 4, name
-    again = sample_plants(plant, jax.random.PRNGKey(3), 64)
-    assert all(np.array_equal(x, y) for x, y in zip(ps, again))
-    tr, va = realization_set(plant, 0, 4, TRAIN), realization_set(plant, 0, 4, VALIDATION)
-    assert not np.any(np.asarray(tr.plants.m)[:, None] == np.asarray(va.plants.m)[None, :])
+        np.testing.assert_array_equal(np.asarray(getattr(tr.plants, name)), np.asarray(getattr(want, name)), name)
+    np.testing.assert_array_equal(np.asarray(tr.keys), np.asarray(robustness.noise_keys(k_noise, 16)))
+    assert np.std(np.asarray(tr.plants.m)) > 0 and np.all(np.asarray(tr.plants.delay) == float(plant.delay))
+    again = realization_set(spec, plant, 3, 16, TRAIN)
+    assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(tr), jax.tree.leaves(again)))
+    va = realization_set(spec, plant, 3, 16, VALIDATION)
+    te = study_set(spec, plant, 3, 16)
+    for a, b in ((tr, va), (tr, te), (va, te)):
+        assert not np.any(np.asarray(a.plants.m)[:, None] == np.asarray(b.plants.m)[None, :])
+    # the held-out set is the robustness study's own sample for that seed
+    _, raw = robustness.run_study([], plant, spec, 16, 3)
+    for name, values in raw["plants"].items():
+        np.testing.assert_array_equal(np.asarray(getattr(te.plants, name)), values, name)
     with pytest.raises(ValueError, match="realizations"):
-        sample_plants(plant, jax.random.PRNGKey(0), 0)
+        realization_set(spec, plant, 0, 0)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -281,9 +292,7 @@ def test_tune_command_writes_gains_plot_and_resumes(tmp_path, capsys):
     rc = main([*common, "--iterations", "2", "--plot", str(plot)])
     text = capsys.readouterr().out
     assert rc == 0
-    for row in ("train      before", "train      after", "validation before", "validation after",
-                "test       before", "test       after"):
-        assert row in text, row
+    assert "held out: 1 realizations" in text and "\nbefore " in text and "\nafter " in text, text
     gf = read_gains_file(out)
     assert gf.provenance["preset"] == "realistic" and len(gf.provenance["tuning_losses"]) == 2
     for name in ("Delta_bar", "omega_f", "eta_gamma"):  # frozen by default

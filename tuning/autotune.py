@@ -15,12 +15,22 @@ so every iterate lies inside its range (strictly, until float64 saturates at |z|
 (gamma1 = 1) is moved inside by `BOUND_MARGIN` of the width; a start on a closed bound of a
 half-line (K1 = 0) cannot be tuned in these coordinates: freeze it or start inside.
 
-One iteration: loss and gradient on the fixed training realizations (diverged realizations
-count with their penalty loss and zero gradient, see `objective.loss_and_grad`), chain rule to z,
-frozen gains' gradients set to zero, clip_by_global_norm, the optimizer's update, frozen gains put
-back. Every `validate_every` iterations the validation loss of the gains the gradient was taken at
-is computed; the best are kept and the run stops after `patience` validations without improvement.
-Everything is deterministic for a seed (full batch, no sampling during the run).
+One iteration, for each of R restarts side by side (one batch of R x B rollouts, sharded over
+devices by `parallel.element_map`): per realization the loss and the requirement metrics with
+their gradients (`objective.realization_jacobian`; diverged realizations count with their penalty
+loss and zero gradient), in the gradient pass with the quantiser's additive-noise model
+(`objective.smooth_quantiser`); the risk over realizations (`risk.py`: mean, CVaR, worst) plus
+each requirement's augmented-Lagrangian term; chain rule to z, frozen gains' gradients set to
+zero, clip_by_global_norm, the optimizer's update (per restart), frozen gains put back. Every
+`validate_every` iterations the validation risk and requirement values of the gains the gradient
+was taken at are computed on `val_config` (by default the tuning horizon; `jaxslider tune` uses the
+full evaluation run, so slow instabilities are seen during tuning) with the true quantiser; the
+multipliers are updated from them; the best gains over restarts and iterations are kept (feasible
+before infeasible, then the lower risk) and the run stops after `patience` validations without a
+new best, at the end of the iterations, or when `time_budget` seconds have passed. `stages` runs
+a horizon schedule: ((config_1, iterations_1), (config_2, iterations_2), ...), e.g. 0.5 s then 2 s.
+Everything is deterministic for a seed (full batch, no sampling during the run) and does not
+depend on the number of devices (bit for bit).
 
 Checkpoints (`checkpoint_dir`/checkpoint.npz, atomic, no pickle) hold z, the optimizer state's
 leaves (jax.tree flatten; restored into the treedef of a fresh opt.init), the best gains, the
@@ -29,6 +39,7 @@ uninterrupted one.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import os
@@ -45,8 +56,11 @@ from jaxslider.ranges import Range
 
 from .checkpoint import (CHECKPOINT_FILE, HIST_INTS, HIST_SCALARS, empty_history, fingerprint, gains_dict,
                          load_checkpoint, save_checkpoint)
-from .objective import Objective, batch_terms, loss_and_grad
-from .sampling import TRAIN, VALIDATION, Realizations, realization_set
+from . import parallel
+from .objective import Objective, realization_jacobian, realization_terms, smooth_quantiser
+from .realizations import TRAIN, VALIDATION, Realizations, max_delay, realization_set
+from .risk import (Requirement, Risk, augmented_lagrangian, constraint_value, parse_requirement, parse_risk,
+                   risk_value, risk_weights, quantile_weights, update_multiplier)
 
 BOUND_MARGIN = 1e-3  # fraction of a bounded range's width by which a start on a closed bound is moved inside
 
@@ -175,31 +189,46 @@ def from_unconstrained(z, transforms: dict[str, Transform]):
 
 
 class History(NamedTuple):
-    """Per-iteration record, numpy arrays of length K (iterations done)."""
+    """Per-iteration record of the selected restart (numpy arrays of length K, iterations done);
+    `*_all` hold every restart, (K, R)."""
 
     iteration: np.ndarray  # (K,) int
-    train_loss: np.ndarray  # (K,) training loss at the gains the step started from
-    val_loss: np.ndarray  # (K,) validation loss at those gains (NaN where not validated)
+    train_loss: np.ndarray  # (K,) training risk at the gains the step started from (quantiser model)
+    val_loss: np.ndarray  # (K,) validation risk at those gains (NaN where not validated)
     grad_norm: np.ndarray  # (K,) global norm of the z-gradient before clipping
     train_diverged: np.ndarray  # (K,) int, training realizations flagged diverged
     val_diverged: np.ndarray  # (K,) int (-1 where not validated)
     elapsed: np.ndarray  # (K,) [s] wall time since the (first) start, at the iteration's end
     gains: dict  # name -> (K,) gain values at which train_loss was computed
+    train_loss_all: np.ndarray  # (K, R)
+    val_loss_all: np.ndarray  # (K, R)
+    val_constraints: np.ndarray  # (K, m) requirement values c = Q_q(g)/bound - 1 on validation (NaN: not validated)
 
 
 class TuneResult(NamedTuple):
     gains: object  # best on validation (same type as gains0)
-    best_val_loss: float
+    best_val_loss: float  # its validation risk
     best_iteration: int
-    final_gains: object  # where the optimizer ended
+    final_gains: object  # where the optimizer ended (restart `best_restart`)
     history: History
-    stopped: str  # 'iterations' | 'patience'
+    stopped: str  # 'iterations' | 'patience' | 'budget'
     free: tuple  # names of the tuned gains
+    best_restart: int = 0
+    feasible: bool = True  # every requirement met on validation by `gains` (True without requirements)
+    val_constraints: tuple = ()  # c of each requirement on validation at `gains`
+    multipliers: tuple = ()  # final multipliers of the selected restart, one per requirement
 
 
-def _history_arrays(h: dict) -> History:
-    return History(**{k: np.asarray(h[k], dtype=np.int64 if k in HIST_INTS else np.float64) for k in HIST_SCALARS},
-                   gains={k: np.asarray(v, np.float64) for k, v in h["gains"].items()})
+def _history_arrays(h: dict, r: int, m: int) -> History:
+    col = lambda k, dt: np.asarray([row[r] for row in h[k]], dt) if h[k] else np.zeros(0, dt)
+    all_ = lambda k: np.asarray(h[k], np.float64).reshape(len(h[k]), -1)
+    cons = np.asarray(h["val_constraints"], np.float64).reshape(len(h["iteration"]), m)
+    return History(iteration=np.asarray(h["iteration"], np.int64), train_loss=col("train_loss", np.float64),
+                   val_loss=col("val_loss", np.float64), grad_norm=col("grad_norm", np.float64),
+                   train_diverged=col("train_diverged", np.int64), val_diverged=col("val_diverged", np.int64),
+                   elapsed=np.asarray(h["elapsed"], np.float64),
+                   gains={k: np.asarray([row[r] for row in v], np.float64) for k, v in h["gains"].items()},
+                   train_loss_all=all_("train_loss"), val_loss_all=all_("val_loss"), val_constraints=cons)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -207,8 +236,11 @@ def _history_arrays(h: dict) -> History:
 
 
 @functools.lru_cache(maxsize=None)
-def default_optimizer(learning_rate: float = 0.03) -> optax.GradientTransformation:
-    """optax.adam(learning_rate); one object per rate, so repeated runs reuse their compiled steps."""
+def default_optimizer(learning_rate: float = 0.03, iterations: int = 0) -> optax.GradientTransformation:
+    """Adam in z; with iterations > 0 its rate follows a cosine decay to 3 % over that many steps.
+    One object per setting, so repeated runs reuse their compiled steps."""
+    if iterations > 0:
+        return optax.adam(optax.cosine_decay_schedule(learning_rate, iterations, alpha=0.03))
     return optax.adam(learning_rate)
 
 
@@ -217,52 +249,154 @@ def _free_mask(z, transforms):
     return type(z)(**{k: k in names for k in z._fields})
 
 
-@functools.partial(jax.jit, static_argnames=("transforms", "config", "objective", "opt", "clip_norm", "block"))
-def _train_step(z, opt_state, train, *, transforms, config, objective, opt, clip_norm, block):
-    """One iteration in z: (z', opt_state', loss, |grad_z|, diverged count). transforms: ((name, T), ...)."""
+def _metric_fields(reqs) -> tuple:
+    return tuple(dict.fromkeys(r.field for r in reqs))
+
+
+def _constraint_metric(terms, req: Requirement, obj: Objective):
+    """The requirement's per-realization metric; a diverged realization counts as a violation by
+    a factor 1 + diverged_loss (finite, no gradient)."""
+    g = getattr(terms, req.field)
+    bad = terms.diverged | ~jnp.isfinite(g)
+    return jnp.where(bad, req.bound * (1.0 + obj.diverged_loss), g)
+
+
+def _constraints(terms, reqs, obj, q):
+    """(R, m) c of each requirement over the (R, B) terms."""
+    if not reqs:
+        return jnp.zeros(terms.loss.shape[:1] + (0,))
+    return jnp.stack([constraint_value(_constraint_metric(terms, r, obj), r, q) for r in reqs], axis=-1)
+
+
+def _split(tree, R, B):
+    return jax.tree.map(lambda a: jnp.asarray(a)[:R * B].reshape((R, B) + a.shape[1:]), tree)
+
+
+@functools.lru_cache(maxsize=64)
+def _jacobian_map(config, objective, fields, block, mesh, chunk):
+    """ElementMap of (Terms, jacobian rows) per (gains, plant, key) element; cached per setting."""
+    return parallel.element_map(lambda g, p, k: realization_jacobian(g, p, k, config, objective, fields, block),
+                                mesh, chunk)
+
+
+@functools.lru_cache(maxsize=64)
+def _terms_map(config, objective, mesh, chunk):
+    return parallel.element_map(lambda g, p, k: realization_terms(g, p, k, config, objective), mesh, chunk)
+
+
+@functools.partial(jax.jit, static_argnames=("transforms",))
+def _gains_of(z, *, transforms):
+    return jax.vmap(lambda zz: from_unconstrained(zz, dict(transforms)))(z)  # (R,) leaves
+
+
+@functools.partial(jax.jit, static_argnames=("transforms", "objective", "opt", "clip_norm", "risk", "reqs", "q", "rho",
+                                              "fields"))
+def _update(z, opt_state, lam, terms, jac, *, transforms, objective, opt, clip_norm, risk, reqs, q, rho, fields):
+    """From the (R, B) terms and jacobian rows of every restart: (z', opt_state', risk (R,), constraints (R, m),
+    |grad_z| (R,), diverged (R,)). One program whatever the number of devices (parallel.py)."""
     tr = dict(transforms)
-    mask = _free_mask(z, transforms)
-    gains = from_unconstrained(z, tr)
-    loss, g_gains, terms = loss_and_grad(gains, train, config, objective, block)
-    _, vjp = jax.vjp(lambda zz: from_unconstrained(zz, tr), z)
-    (g_z,) = vjp(g_gains)
-    g_z = jax.tree.map(lambda g, f: jnp.where(f, g, 0.0), g_z, mask)
-    norm = jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(g_z)))
-    if clip_norm > 0:  # optax.clip_by_global_norm, stateless: applied here so `opt` stays the user's object
-        g_z, _ = optax.clip_by_global_norm(clip_norm).update(g_z, optax.EmptyState())
-    updates, opt_state = opt.update(g_z, opt_state, z)
-    z_new = optax.apply_updates(z, updates)
-    z_new = jax.tree.map(lambda new, old, f: jnp.where(f, new, old), z_new, z, mask)
-    return z_new, opt_state, loss, norm, jnp.sum(terms.diverged)
+    f = risk_value(terms.loss, risk)
+    c = _constraints(terms, reqs, objective, q)
+    # d/d gains of  risk + sum_j psi(c_j): fixed weights on the per-realization rows (risk.py)
+    coef = [(risk_weights(terms.loss, risk), 0)]
+    for j, r in enumerate(reqs):
+        g = _constraint_metric(terms, r, objective)
+        a = jnp.maximum(0.0, lam[:, j] + rho * c[:, j])  # d psi / d c
+        coef.append((a[:, None] * quantile_weights(g, q) / r.bound, 1 + fields.index(r.field)))
+    g_gains = jax.tree.map(lambda J: sum(jnp.sum(wt * J[..., row], axis=1) for wt, row in coef), jac)
+    mask = _free_mask(jax.tree.map(lambda a: a[0], z), transforms)
+
+    def update(z_r, g_r, st_r):
+        _, vjp = jax.vjp(lambda zz: from_unconstrained(zz, tr), z_r)
+        (g_z,) = vjp(g_r)
+        g_z = jax.tree.map(lambda g, fr: jnp.where(fr, g, 0.0), g_z, mask)
+        norm = jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(g_z)))
+        if clip_norm > 0:
+            g_z, _ = optax.clip_by_global_norm(clip_norm).update(g_z, optax.EmptyState())
+        upd, st_r = opt.update(g_z, st_r, z_r)
+        z_new = optax.apply_updates(z_r, upd)
+        z_new = jax.tree.map(lambda new, old, fr: jnp.where(fr, new, old), z_new, z_r, mask)
+        return z_new, st_r, norm
+
+    z_new, opt_state, norm = jax.vmap(update)(z, g_gains, opt_state)
+    return z_new, opt_state, f, c, norm, jnp.sum(terms.diverged, axis=1)
 
 
-@functools.partial(jax.jit, static_argnames=("transforms", "config", "objective", "block"))
-def _val_eval(z, val, *, transforms, config, objective, block):
-    """(mean loss, diverged count) on the validation realizations at z."""
-    t = batch_terms(from_unconstrained(z, dict(transforms)), val, config, objective, block)
-    return jnp.mean(t.loss), jnp.sum(t.diverged)
+@functools.partial(jax.jit, static_argnames=("objective", "risk", "reqs", "q"))
+def _val_reduce(terms, *, objective, risk, reqs, q):
+    """(risk (R,), constraints (R, m), diverged (R,)) of the (R, B) validation terms."""
+    return risk_value(terms.loss, risk), _constraints(terms, reqs, objective, q), jnp.sum(terms.diverged, axis=1)
+
+
+class _Layout(NamedTuple):
+    """R x B elements (restart-major), padded to a multiple of devices x chunk, as host arrays."""
+
+    plants: object  # PlantParams, (E,) numpy leaves
+    keys: np.ndarray  # (E, 2)
+    owner: np.ndarray  # (E,) restart of each element
+    R: int
+    B: int
+
+    def gains(self, gains_r):
+        return jax.tree.map(lambda a: np.asarray(a)[self.owner], gains_r)
+
+
+def _layout(real: Realizations, R: int, mesh, chunk: int) -> _Layout:
+    B = int(np.shape(real.keys)[0])
+    idx = parallel.pad_index(R * B, parallel.padded(R * B, mesh, chunk))
+    per = np.tile(np.arange(B), R)[idx]
+    return _Layout(jax.tree.map(lambda a: np.asarray(a)[per], real.plants), np.asarray(real.keys)[per],
+                   np.repeat(np.arange(R), B)[idx], R, B)
+
+
+def restart_starts(z0, transforms, restarts: int, spread: float, seed: int):
+    """(R,)-leaf z: z0 first, then R - 1 draws z0 + spread * N(0, 1) on the free gains (seed's stream 7)."""
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), 7)
+    out = {}
+    for i, (name, v) in enumerate(z0._asdict().items()):
+        v = jnp.full((restarts,), v, jnp.float64)
+        if name in transforms and restarts > 1:
+            d = spread * jax.random.normal(jax.random.fold_in(key, i), (restarts - 1,), jnp.float64)
+            v = v.at[1:].add(d)
+        out[name] = v
+    return type(z0)(**out)
 
 
 def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, objective: Objective = Objective(),
-             n_train: int = 8, n_val: int = 8, seed: int = 0, train: Realizations | None = None,
-             val: Realizations | None = None, iterations: int = 200,
+             spec=None, sampling: str | None = None, n_train: int = 8, n_val: int = 8, seed: int = 0,
+             train: Realizations | None = None, val: Realizations | None = None, iterations: int = 150,
              optimizer: optax.GradientTransformation | None = None, learning_rate: float = 0.03,
-             freeze=(), bounds: dict | None = None, clip_norm: float = 1.0, patience: int = 30,
+             freeze=(), bounds: dict | None = None, clip_norm: float = 1.0, patience: int = 40,
              validate_every: int = 1, checkpoint_dir: str | None = None, checkpoint_every: int = 5,
              resume: bool = True, rollout_checkpoint: int = 0, progress: bool = True,
-             callback: Callable | None = None) -> TuneResult:
+             callback: Callable | None = None, risk="mean", requirements=(), quantile: float = 0.99,
+             rho: float = 1.0, restarts: int = 1, spread: float = 0.5, stages=None, val_config=None,
+             devices="auto", chunk: int = parallel.DEFAULT_CHUNK, smooth_quantizer: bool = True,
+             time_budget: float | None = None) -> TuneResult:
     """Tune `gains0` (a NamedTuple of scalar gains) by gradient descent on `objective`.
 
     Args:
       gains0: starting gains (e.g. the preset's, Table 1); specs: {field: Range} of its type.
-      plant: base `PlantParams` (scalar leaves) the realizations perturb; config: `SimConfig` of the
-        tuning rollouts (its duration is the tuning horizon; config.law must match the gains type).
-      n_train, n_val, seed: realization sets `sampling.realization_set(plant, seed, n, TRAIN/VALIDATION)`,
-        unless `train` / `val` are given.
-      optimizer: any optax GradientTransformation (default Adam(learning_rate)); the z-gradient is
-        clipped by optax.clip_by_global_norm(clip_norm) before it (clip_norm <= 0: no clipping).
+      plant: nominal `PlantParams` (scalar leaves); config: `SimConfig` of the tuning rollouts (its
+        duration is the tuning horizon; config.law must match the gains type).
+      spec, sampling, n_train, n_val, seed: the realization sets `realizations.realization_set(spec,
+        plant, seed, n, TRAIN / VALIDATION, sampling)` (spec None: `uncertainty.DEFAULT_SPEC`), unless
+        `train` / `val` are given.
+      iterations: optimizer steps (the total of `stages` when given); optimizer: any optax
+        GradientTransformation, applied per restart (default Adam, learning_rate with a cosine decay
+        over the iterations); the z-gradient is clipped by optax.clip_by_global_norm(clip_norm) first
+        (clip_norm <= 0: no clipping).
       freeze: names of gains kept at their start; bounds: {name: (low, high)} narrowing its range.
       patience: stop after this many validations without a new best (0: never).
+      risk: 'mean' | 'cvar:ALPHA' | 'worst' (risk.py), over the realizations' losses.
+      requirements: 'NAME<=BOUND' strings or `Requirement`s, each to hold on a fraction `quantile` of
+        the realizations, by an augmented Lagrangian of penalty `rho` (risk.py).
+      restarts, spread: R starting points, gains0 and R - 1 drawn around it (`restart_starts`).
+      stages: ((SimConfig, iterations), ...) horizon schedule (default ((config, iterations),)).
+      val_config: `SimConfig` of the validation rollouts (default: config).
+      devices: 'auto' (every visible device) or N; chunk: realizations per vmap on a device.
+      smooth_quantizer: gradient passes use the quantiser's additive-noise model (objective.py).
+      time_budget: stop after this many seconds [s] of wall time (None: no limit).
       checkpoint_dir: write checkpoint.npz there every `checkpoint_every` iterations, at the end and on
         KeyboardInterrupt; with resume=True an existing checkpoint of the same settings is continued.
       rollout_checkpoint: block size for `rollout(..., checkpoint_every=)` (memory of long horizons).
@@ -271,40 +405,92 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     """
     fields = type(gains0)._fields
     freeze = _check_names(freeze, fields, "freeze")
-    _check_int("iterations", iterations, 1)
     _check_int("validate_every", validate_every, 1)
     _check_int("checkpoint_every", checkpoint_every, 1)
     _check_int("patience", patience, 0)
     _check_int("rollout_checkpoint", rollout_checkpoint, 0)
-    if not math.isfinite(clip_norm):
-        raise ValueError(f"clip_norm = {clip_norm!r} must be finite")
+    _check_int("restarts", restarts, 1)
+    _check_int("chunk", chunk, 1)
+    if stages is None:
+        _check_int("iterations", iterations, 1)
+        stages = ((config, iterations),)
+    stages = tuple((c, int(k)) for c, k in stages)
+    for _, k in stages:
+        _check_int("stage iterations", k, 1)
+    iterations = sum(k for _, k in stages)
+    for name, v in (("clip_norm", clip_norm), ("spread", spread)):
+        if not math.isfinite(v):
+            raise ValueError(f"{name} = {v!r} must be finite")
+    if not (math.isfinite(rho) and rho > 0):
+        raise ValueError(f"rho = {rho!r} must be finite and > 0")
+    if not (0.0 < quantile <= 1.0):
+        raise ValueError(f"quantile = {quantile!r} must be in (0, 1]")
     if optimizer is None and not (math.isfinite(learning_rate) and learning_rate > 0):
         raise ValueError(f"learning_rate = {learning_rate!r} must be finite and > 0")
-    objective.window_start(config)
+    if time_budget is not None and not (math.isfinite(time_budget) and time_budget > 0):
+        raise ValueError(f"time_budget = {time_budget!r} must be finite and > 0 [s]")
+    risk = parse_risk(risk)
+    reqs = tuple(parse_requirement(r) for r in requirements)
+    val_config = stages[-1][0] if val_config is None else val_config
+    for c, _ in stages:
+        objective.window_start(c)
+    objective.window_start(val_config)
     transforms, start = make_transforms(gains0, specs, bounds, freeze)
     if not transforms:
         raise ValueError("every gain is frozen: nothing to tune")
     free = tuple(transforms)
     static_tr = tuple(transforms.items())
-    train = realization_set(plant, seed, n_train, TRAIN) if train is None else train
-    val = realization_set(plant, seed, n_val, VALIDATION) if val is None else val
-    opt = optimizer if optimizer is not None else default_optimizer(float(learning_rate))
-    step = functools.partial(_train_step, transforms=static_tr, config=config, objective=objective, opt=opt,
-                             clip_norm=float(clip_norm), block=rollout_checkpoint)
-    val_eval = functools.partial(_val_eval, transforms=static_tr, config=config, objective=objective,
-                                 block=rollout_checkpoint)
+    if train is None or val is None:
+        from jaxslider.uncertainty import DEFAULT_SPEC
+        spec = DEFAULT_SPEC if spec is None else spec
+    train = realization_set(spec, plant, seed, n_train, TRAIN, sampling) if train is None else train
+    val = realization_set(spec, plant, seed, n_val, VALIDATION, sampling) if val is None else val
+    delay = max(max_delay(train), max_delay(val))
+    widen = lambda c: c if c.max_delay >= delay else dataclasses.replace(c, max_delay=delay)
+    stages = tuple((widen(c), k) for c, k in stages)
+    val_config = widen(val_config)
+    grad_train = Realizations(smooth_quantiser(train.plants), train.keys) if smooth_quantizer else train
 
-    z = to_unconstrained(start, transforms)
-    opt_state = opt.init(z)
-    state = dict(k=0, best_val=math.inf, best_iter=-1, best=gains_dict(start), since=0, stopped="", elapsed=0.0)
+    mesh = parallel.make_mesh(parallel.n_devices(devices))
+    R = restarts
+    tr_lay, va_lay = _layout(grad_train, R, mesh, chunk), _layout(val, R, mesh, chunk)
+    opt = optimizer if optimizer is not None else default_optimizer(float(learning_rate), iterations)
+    metric_fields = _metric_fields(reqs)
+    jac_maps = [_jacobian_map(c, objective, metric_fields, rollout_checkpoint, mesh, chunk) for c, _ in stages]
+    val_map = _terms_map(val_config, objective, mesh, chunk)
+    update = functools.partial(_update, transforms=static_tr, objective=objective, opt=opt, clip_norm=float(clip_norm),
+                               risk=risk, reqs=reqs, q=float(quantile), rho=float(rho), fields=metric_fields)
+    val_reduce = functools.partial(_val_reduce, objective=objective, risk=risk, reqs=reqs, q=float(quantile))
+
+    def train_step(stage, z, opt_state, lam):
+        gains_r = _gains_of(z, transforms=static_tr)
+        terms, jac = jac_maps[stage](tr_lay.gains(gains_r), tr_lay.plants, tr_lay.keys)
+        return update(z, opt_state, lam, _split(terms, R, tr_lay.B), _split(jac, R, tr_lay.B))
+
+    def val_eval(z):
+        terms = val_map(va_lay.gains(_gains_of(z, transforms=static_tr)), va_lay.plants, va_lay.keys)
+        return val_reduce(_split(terms, R, va_lay.B))
+
+    stage_of = np.repeat(np.arange(len(stages)), [k for _, k in stages])
+
+    z = restart_starts(to_unconstrained(start, transforms), transforms, R, float(spread), seed)
+    opt_state = jax.vmap(opt.init)(z)
+    m = len(reqs)
+    state = dict(k=0, best_key=[1, math.inf], best_val=math.inf, best_iter=-1, best_restart=0,
+                 best=gains_dict(start), best_c=[math.nan] * m, since=0, stopped="", elapsed=0.0,
+                 lam=[[0.0] * m for _ in range(R)])
     hist = empty_history(fields)
-    meta = fingerprint(gains0, plant, config, specs, objective, train, val, freeze, bounds, clip_norm, patience,
-                        validate_every, rollout_checkpoint, opt_state, learning_rate if optimizer is None else None)
+    meta = fingerprint(gains0, plant, [repr(c) for c, _ in stages], specs, objective, train, val, freeze, bounds,
+                       clip_norm, patience, validate_every, rollout_checkpoint, opt_state,
+                       learning_rate if optimizer is None else None)
+    meta.update(risk=str(risk), requirements=[str(r) for r in reqs], quantile=float(quantile), rho=float(rho),
+                restarts=R, spread=float(spread), val_config=repr(val_config), chunk=chunk,
+                smooth_quantizer=bool(smooth_quantizer))
     path = os.path.join(checkpoint_dir, CHECKPOINT_FILE) if checkpoint_dir else None
     if path and resume and os.path.exists(path):
         z, opt_state, state, hist = load_checkpoint(path, meta, z, opt_state, fields)
-        if state["stopped"] == "iterations":  # a finished run may be given more iterations
-            state["stopped"] = ""
+        if state["stopped"] in ("iterations", "budget"):  # a finished run may be given more iterations or time
+            state["stopped"] = ""  # (the default learning-rate schedule then follows the new total)
 
     def save():
         if path:
@@ -319,33 +505,45 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     try:
         while state["k"] < iterations and not state["stopped"]:
             k = state["k"]
-            gains_k = gains_dict(from_unconstrained(z, transforms))
-            z_new, opt_new, loss, gnorm, ndiv = step(z, opt_state, train)
-            v_loss, v_div = math.nan, -1
+            gains_k = _gains_lists(jax.vmap(lambda zz: from_unconstrained(zz, transforms))(z))
+            lam = jnp.asarray(state["lam"], jnp.float64).reshape(R, m)
+            z_new, opt_new, loss, _, gnorm, ndiv = train_step(stage_of[k], z, opt_state, lam)
+            v_loss, v_c, v_div = [math.nan] * R, np.full((R, m), np.nan), [-1] * R
             if k % validate_every == 0:
-                v_loss, v_div = val_eval(z, val)
-                v_loss, v_div = float(v_loss), int(v_div)
-            loss, gnorm = float(loss), float(gnorm)
+                v_loss, v_c, v_div = val_eval(z)
+                v_loss, v_c, v_div = np.asarray(v_loss).tolist(), np.asarray(v_c), np.asarray(v_div).tolist()
+            loss, gnorm, ndiv = np.asarray(loss).tolist(), np.asarray(gnorm).tolist(), np.asarray(ndiv).tolist()
             # commit the iteration (all or nothing: an interrupt above leaves the previous state)
             z, opt_state = z_new, opt_new
-            if not math.isnan(v_loss):
-                if v_loss < state["best_val"]:
-                    state.update(best_val=v_loss, best_iter=k, best=gains_k, since=0)
+            if not math.isnan(v_loss[0]):
+                state["lam"] = update_multiplier(np.asarray(state["lam"]).reshape(R, m), v_c, rho).tolist()
+                improved = False
+                for r in range(R):
+                    worst_c = float(np.max(v_c[r])) if m else -math.inf
+                    key = [0, v_loss[r]] if worst_c <= 0 else [1, worst_c]
+                    if math.isfinite(key[1]) and key < state["best_key"]:
+                        state.update(best_key=key, best_val=v_loss[r], best_iter=k, best_restart=r,
+                                     best={n: gains_k[n][r] for n in fields}, best_c=v_c[r].tolist())
+                        improved = True
+                if improved:
+                    state["since"] = 0
                 else:
                     state["since"] += 1
                     if patience and state["since"] >= patience:
                         state["stopped"] = "patience"
             state["k"] = k + 1
             state["elapsed"] = time.perf_counter() - t_start
-            record = dict(iteration=k, train_loss=loss, val_loss=v_loss, grad_norm=gnorm,
-                          train_diverged=int(ndiv), val_diverged=v_div, elapsed=state["elapsed"])
+            if time_budget is not None and state["elapsed"] >= time_budget and not state["stopped"]:
+                state["stopped"] = "budget"
+            record = dict(iteration=k, train_loss=loss, val_loss=v_loss, grad_norm=gnorm, train_diverged=ndiv,
+                          val_diverged=v_div, elapsed=state["elapsed"], val_constraints=v_c[state["best_restart"]].tolist())
             for name in HIST_SCALARS:
                 hist[name].append(record[name])
             for name in fields:
                 hist["gains"][name].append(gains_k[name])
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(train=f"{loss:.4g}", val=f"{v_loss:.4g}", best=f"{state['best_val']:.4g}",
+                bar.set_postfix(train=f"{min(loss):.4g}", val=f"{min(v_loss):.4g}", best=f"{state['best_val']:.4g}",
                                 refresh=False)
             if state["k"] % checkpoint_every == 0:
                 save()
@@ -362,9 +560,17 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     save()
     gains_type = type(gains0)
     to_gains = lambda d: gains_type(**{k: jnp.asarray(d[k], jnp.float64) for k in fields})
+    r = state["best_restart"]
+    final = from_unconstrained(jax.tree.map(lambda a: a[r], z), transforms)
+    best_c = tuple(float(c) for c in state["best_c"])
     return TuneResult(gains=to_gains(state["best"]), best_val_loss=state["best_val"], best_iteration=state["best_iter"],
-                      final_gains=from_unconstrained(z, transforms), history=_history_arrays(hist),
-                      stopped=state["stopped"], free=free)
+                      final_gains=final, history=_history_arrays(hist, r, m), stopped=state["stopped"], free=free,
+                      best_restart=r, feasible=all(c <= 0 for c in best_c), val_constraints=best_c,
+                      multipliers=tuple(np.asarray(state["lam"]).reshape(R, m)[r].tolist()))
+
+
+def _gains_lists(gains) -> dict:
+    return {k: np.asarray(v, np.float64).tolist() for k, v in gains._asdict().items()}
 
 
 def _check_names(names, fields, what: str) -> tuple:

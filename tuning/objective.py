@@ -1,6 +1,6 @@
 """The tuning objective: tracking RMS over a batch of uncertainty realizations, plus penalties.
 
-For one realization (a plant and a sensor-noise key, see `sampling.py`), with e = y - r the true
+For one realization (a plant and a sensor-noise key, see `realizations.py`), with e = y - r the true
 tracking error and the evaluation window t >= `settle`:
 
     loss = RMS_window(e) / length_scale                                  tracking
@@ -25,6 +25,15 @@ batch gradient into NaN.
     obj = Objective()                                    # static, hashable
     value = batch_loss(gains, train, config, obj)        # scalar; jax.grad gives a Gains
     value, grads, terms = loss_and_grad(gains, train, config, obj, checkpoint_every=250)
+    terms, jac = realization_jacobian(gains, plant, key, config, obj, ("max_error",))  # rows: loss, max_error
+
+Quantiser in gradient passes (`smooth_quantiser`): the realistic sensor rounds y to a 1 nm grid,
+which makes the loss piecewise constant in y, so its gradient depends on which side of a level a
+last-bit rounding falls (d loss / d K1 changed by 13 % at 1 s between two orders of the same
+sum). The tuner's gradient passes therefore use the standard additive-noise model of a
+quantiser (Widrow): rounding error as white noise of variance q^2/12, independent of y, folded
+into the sensor's Gaussian noise (noise_std^2 + q^2/12, quantum 0). Every evaluation (validation,
+held-out report, robustness) keeps the true quantiser.
 """
 from __future__ import annotations
 
@@ -37,7 +46,7 @@ import jax.numpy as jnp
 
 from jaxslider.simulate import SimConfig, Trajectory, rollout
 
-from .sampling import Realizations
+from .realizations import Realizations
 
 
 @dataclass(frozen=True)
@@ -132,6 +141,31 @@ def batch_terms(gains, real: Realizations, config: SimConfig, obj: Objective, ch
 def batch_loss(gains, real: Realizations, config: SimConfig, obj: Objective, checkpoint_every: int = 0):
     """Mean loss over the realizations: a scalar, differentiable in `gains` (any gains pytree)."""
     return jnp.mean(batch_terms(gains, real, config, obj, checkpoint_every).loss)
+
+
+def smooth_quantiser(plants):
+    """Plants with the quantiser replaced by its additive-noise model: noise_std^2 + quantum^2 / 12,
+    quantum 0 (module docstring). Any leaf shapes."""
+    std = jnp.sqrt(plants.noise_std**2 + plants.quantum**2 / 12.0)
+    return plants._replace(noise_std=std, quantum=jnp.zeros_like(plants.quantum))
+
+
+def realization_jacobian(gains, plant, key, config: SimConfig, obj: Objective, metrics: tuple = (),
+                         checkpoint_every: int = 0):
+    """(Terms, J) of one realization: J has the type of gains with (1 + len(metrics),) leaves, the
+    gradient of [loss, *(Terms field for each name in metrics)] (one reverse pass per row).
+
+    Where the realization diverged, or any gradient is not finite, J is zero: its loss still counts.
+    """
+    def rows(g):
+        t = realization_terms(g, plant, key, config, obj, checkpoint_every)
+        return jnp.stack([t.loss] + [getattr(t, k) for k in metrics]), t
+
+    jac, t = jax.jacrev(rows, has_aux=True)(gains)
+    ok = ~t.diverged
+    for leaf in jax.tree.leaves(jac):
+        ok = ok & jnp.all(jnp.isfinite(leaf))
+    return t, jax.tree.map(lambda a: jnp.where(ok, a, 0.0), jac)
 
 
 def loss_and_grad(gains, real: Realizations, config: SimConfig, obj: Objective, checkpoint_every: int = 0):

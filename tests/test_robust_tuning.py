@@ -1,0 +1,218 @@
+"""Robust tuning (issue 12): risk measures and quantiles against their definitions, requirements
+as constraints, the quantiser's noise model in the gradient, and 1 vs 2 devices bit for bit."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxslider import get_preset, uncertainty
+from tuning.autotune import autotune
+from tuning.objective import Objective, batch_terms, smooth_quantiser
+from tuning.realizations import Realizations, realization_set
+from tuning.risk import (Requirement, constraint_value, parse_requirement, parse_risk, quantile_weights, risk_value,
+                         risk_weights, satisfied_fraction)
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+# ------------------------------------------------------------------------------------------------
+# Risk measures and quantiles
+
+
+def _cvar_rockafellar_uryasev(losses, alpha):
+    """CVaR_alpha = min_t t + sum max(L - t, 0) / ((1 - alpha) n); the minimum lies at one of the L."""
+    n = len(losses)
+    return min(t + np.sum(np.maximum(losses - t, 0.0)) / ((1 - alpha) * n) for t in losses)
+
+
+@pytest.mark.parametrize("alpha", [0.0, 0.5, 0.7, 0.75, 0.9])
+def test_cvar_equals_the_rockafellar_uryasev_minimum_and_its_gradient_is_the_tail_weights(alpha):
+    losses = np.array([1.0, 5.0, 3.0, 2.0, 4.0, 0.0, 7.0, 6.0, 2.5, 9.0])
+    risk = parse_risk(f"cvar:{alpha}")
+    assert float(risk_value(jnp.asarray(losses), risk)) == pytest.approx(_cvar_rockafellar_uryasev(losses, alpha),
+                                                                         rel=1e-12)
+    grad = np.asarray(jax.grad(lambda x: risk_value(x, risk))(jnp.asarray(losses)))
+    m = (1 - alpha) * len(losses)
+    order = np.argsort(-losses)
+    want = np.zeros_like(losses)
+    want[order[:int(m)]] = 1 / m
+    if m % 1:
+        want[order[int(m)]] = (m % 1) / m
+    np.testing.assert_allclose(grad, want, rtol=1e-12, atol=1e-15)
+
+
+def test_mean_and_worst_are_their_definitions():
+    losses = jnp.asarray([0.3, 2.0, 1.1, 2.0, -0.5])
+    assert float(risk_value(losses, parse_risk("mean"))) == pytest.approx(float(np.mean(losses)), rel=1e-15)
+    assert float(risk_value(losses, parse_risk("worst"))) == 2.0
+    w = np.asarray(risk_weights(losses, parse_risk("worst")))  # a tie: one of them carries the weight
+    assert w.sum() == 1.0 and set(np.nonzero(w)[0]) <= {1, 3}
+    assert float(risk_value(losses, parse_risk("cvar:0"))) == pytest.approx(float(np.mean(losses)), rel=1e-15)
+
+
+@pytest.mark.parametrize("text", ["cvar", "cvar:1", "cvar:-0.1", "cvar:x", "median", "cvar:nan"])
+def test_bad_risk_names_what_is_allowed(text):
+    with pytest.raises(ValueError, match="risk"):
+        parse_risk(text)
+
+
+@pytest.mark.parametrize("q", [0.0, 0.1, 0.5, 0.9, 0.95, 0.99, 1.0])
+def test_quantile_weights_reproduce_numpy_quantile(q):
+    x = np.random.default_rng(4).normal(size=13)
+    w = np.asarray(quantile_weights(jnp.asarray(x), q))
+    assert float(w @ x) == pytest.approx(float(np.quantile(x, q)), rel=1e-12, abs=1e-15)
+    req = Requirement("rms", 2.0)
+    assert float(constraint_value(jnp.asarray(x), req, q)) == pytest.approx(np.quantile(x, q) / 2.0 - 1.0, rel=1e-12)
+
+
+def test_requirements_parse_and_count_the_realizations_that_meet_them():
+    r = parse_requirement("max_error<=80e-9")
+    assert r == Requirement("max_error", 80e-9) and r.field == "max_error" and r.unit == "m"
+    assert satisfied_fraction(np.array([1e-8, 9e-8, np.nan, 8e-8]), r) == 0.5
+    for bad in ("max_error<80e-9", "speed<=1", "rms<=-1", "rms<=inf", "rms<="):
+        with pytest.raises(ValueError, match="requirement"):
+            parse_requirement(bad)
+
+
+# ------------------------------------------------------------------------------------------------
+# The quantiser's noise model in the gradient
+
+
+@pytest.fixture(scope="module")
+def realistic_short():
+    gains, plant, cfg = get_preset("realistic")
+    real = realization_set(uncertainty.default_spec("realistic"), plant, 0, 4)
+    return gains, plant, cfg, real
+
+
+def _grads(gains, real, cfg, obj, broadcast):
+    """Batch-mean gradient with the gains broadcast over the batch (in_axes None) or given per
+    realization (in_axes 0): the same mathematics, other rounding."""
+    from tuning.objective import realization_terms
+    n = real.keys.shape[0]
+    if broadcast:
+        f = lambda g: jnp.mean(jax.vmap(lambda p, k: realization_terms(g, p, k, cfg, obj).loss)(real.plants, real.keys))
+        return jax.jit(jax.grad(f))(gains)
+    stacked = jax.tree.map(lambda a: jnp.broadcast_to(a, (n,)), gains)
+    f = lambda gs: jnp.mean(jax.vmap(lambda g, p, k: realization_terms(g, p, k, cfg, obj).loss)(gs, real.plants, real.keys))
+    return jax.tree.map(lambda a: jnp.sum(a), jax.jit(jax.grad(f))(stacked))
+
+
+def test_smoothed_quantiser_makes_the_gradient_independent_of_rounding(realistic_short):
+    gains, plant, cfg, real = realistic_short
+    cfg = dataclasses.replace(cfg, duration=0.5)
+    obj = Objective()
+    smooth = Realizations(smooth_quantiser(real.plants), real.keys)
+    np.testing.assert_allclose(np.asarray(smooth.plants.noise_std) ** 2,
+                               np.asarray(real.plants.noise_std) ** 2 + np.asarray(real.plants.quantum) ** 2 / 12)
+    assert np.all(np.asarray(smooth.plants.quantum) == 0)
+    a, b = _grads(gains, smooth, cfg, obj, True), _grads(gains, smooth, cfg, obj, False)
+    rel = {k: abs(float(getattr(a, k)) - float(getattr(b, k))) / max(abs(float(getattr(a, k))), 1e-300)
+           for k in ("p4", "p5", "K1", "K2", "gamma2", "sigma", "G1")}
+    assert max(rel.values()) < 1e-6, rel
+    # with the true quantiser the same two computations disagree far more (the reason for the model)
+    a_q, b_q = _grads(gains, real, cfg, obj, True), _grads(gains, real, cfg, obj, False)
+    rel_q = abs(float(a_q.K1) - float(b_q.K1)) / abs(float(a_q.K1))
+    assert rel_q > 100 * rel["K1"], (rel_q, rel["K1"])
+
+
+def test_smoothed_loss_gradient_matches_central_differences(realistic_short):
+    """The realistic plant (noise, delay, the smoothed quantiser) under a smooth law: gamma1 = gamma2 = 1,
+    since |s|^gamma with gamma < 1 has a cusp at every zero crossing of s, which central differences
+    see whatever the sensor model (the same choice as test_tuning's finite-difference test)."""
+    from tests.test_tuning import _fd_plateau, _g
+    gains, plant, cfg, real = realistic_short
+    gains = _g(gains, gamma1=1.0, gamma2=1.0)
+    cfg = dataclasses.replace(cfg, duration=0.05)
+    obj = Objective(settle=0.01)
+    smooth = Realizations(smooth_quantiser(real.plants), real.keys)
+    loss = jax.jit(lambda g: jnp.mean(batch_terms(g, smooth, cfg, obj).loss))
+    grad = jax.jit(jax.grad(lambda g: jnp.mean(batch_terms(g, smooth, cfg, obj).loss)))(gains)
+    for name in ("p4", "p5", "K1", "G2", "sigma"):
+        fd = _fd_plateau(lambda x: float(loss(_g(gains, **{name: x}))), float(getattr(gains, name)))
+        ad = float(getattr(grad, name))
+        assert abs(ad - fd) <= 1e-4 * abs(ad), (name, ad, fd)
+
+
+# ------------------------------------------------------------------------------------------------
+# Requirements as constraints, risk in the tuner
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    gains, plant, cfg = get_preset("realistic")
+    cfg = dataclasses.replace(cfg, duration=0.03)
+    kw = dict(n_train=2, n_val=2, seed=1, iterations=20, objective=Objective(settle=0.005), patience=0,
+              progress=False, spec=uncertainty.default_spec("realistic"), learning_rate=0.1)
+    free = autotune(gains, plant, cfg, **kw)
+    return gains, plant, cfg, kw, free
+
+
+def test_a_requirement_that_holds_leaves_the_optimum_unchanged(tiny):
+    gains, plant, cfg, kw, free = tiny
+    loose = autotune(gains, plant, cfg, requirements=["rms<=1e-3"], **kw)
+    assert loose.feasible and loose.multipliers == (0.0,) and loose.best_iteration == free.best_iteration
+    for name in gains._fields:
+        assert float(getattr(loose.gains, name)) == pytest.approx(float(getattr(free.gains, name)), rel=1e-9), name
+
+
+def test_a_violated_requirement_is_met_after_tuning(tiny):
+    gains, plant, cfg, kw, free = tiny
+    obj = kw["objective"]
+    val = realization_set(kw["spec"], plant, kw["seed"], kw["n_val"], 1)
+    chatter = lambda g: np.asarray(batch_terms(g, val, cfg, obj).chatter)
+    bound = 0.7 * float(np.max(chatter(free.gains)))  # the unconstrained optimum violates it by 43 %
+    res = autotune(gains, plant, cfg, requirements=[f"chatter<={bound}"], quantile=1.0, **kw)
+    assert res.history.val_constraints[0, 0] > 1  # the start violates it by more than 2x
+    assert res.feasible and res.val_constraints[0] <= 0, res.val_constraints
+    assert np.max(chatter(res.gains)) <= bound
+    assert res.best_val_loss > free.best_val_loss  # the requirement costs tracking
+
+
+def test_cvar_tuning_lowers_the_tail_it_is_asked_to(tiny):
+    gains, plant, cfg, kw, free = tiny
+    res = autotune(gains, plant, cfg, risk="worst", **kw)
+    h = res.history
+    # the recorded training risk is the worst realization's loss at each iterate
+    assert np.all(np.isfinite(h.train_loss)) and h.train_loss[res.best_iteration] < h.train_loss[0]
+    assert res.best_val_loss >= free.history.val_loss[free.best_iteration] * 0.5
+
+
+# ------------------------------------------------------------------------------------------------
+# Devices
+
+
+def test_one_and_two_devices_give_the_same_gains_bit_for_bit():
+    script = textwrap.dedent("""
+        import dataclasses, json
+        import jax
+        from jaxslider import get_preset, uncertainty
+        from tuning.autotune import autotune
+        from tuning.objective import Objective
+        gains, plant, cfg = get_preset("realistic")
+        cfg = dataclasses.replace(cfg, duration=0.02)
+        kw = dict(n_train=3, n_val=3, seed=2, iterations=3, objective=Objective(settle=0.005), patience=0,
+                  progress=False, spec=uncertainty.default_spec("realistic"), restarts=2, risk="cvar:0.5",
+                  requirements=["max_error<=1e-8"])
+        out = {}
+        for d in (1, 2):
+            r = autotune(gains, plant, cfg, devices=d, **kw)
+            out[d] = dict(gains=[float(x).hex() for x in r.gains], val=float(r.best_val_loss).hex(),
+                          train=[float(x).hex() for x in r.history.train_loss_all.ravel()])
+        print(json.dumps(dict(devices=len(jax.devices()), runs=out)))
+    """)
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    p = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    res = json.loads(p.stdout.strip().splitlines()[-1])
+    assert res["devices"] == 2
+    assert res["runs"]["1"] == res["runs"]["2"]

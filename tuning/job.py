@@ -1,0 +1,306 @@
+"""`tune`: the whole `jaxslider tune` job as one Python call, with the command's defaults.
+
+    from tuning import tune
+    res = tune("realistic", risk="cvar:0.9", require=["max_error<=80e-9"])
+    print(res.text)                       # the report the command prints
+    res.report["held_out"]["after"]       # robustness-study statistics of the tuned gains
+    res.plot()                            # tuning history figure
+    res.save("gains.json", plot="history.png")
+
+Realizations come from the preset's default uncertainty spec (or `spec`), the one `jaxslider
+robustness` uses; the held-out set is the study's own sample for `test_seed`, evaluated by
+`robustness.run_study`, so ``jaxslider robustness --seed TEST_SEED --realizations N --gains
+gains.json --compare paper,tuned`` prints the same numbers. Requirements are evaluated on the
+held-out set with the definitions they were tuned with (`risk.METRICS`, after the settling time).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from . import parallel
+from .risk import parse_requirement, parse_risk, satisfied_fraction
+
+# Defaults of `jaxslider tune` (what fits in 5 minutes on a 2-core CPU, evaluation included)
+DEFAULTS = dict(
+    realizations=8, val_realizations=None, test_realizations=64, iterations=150, horizon=0.5,
+    final_horizon=None, final_iterations=0, settle=0.05, chatter_weight=0.1, lr=0.1, patience=40,
+    risk="mean", require=(), require_quantile=0.99, restarts=1, spread=0.5, devices="auto", seed=0,
+    test_seed=None, budget=None, block=100,
+)
+EXIT_INFEASIBLE = 3
+
+
+def default_frozen(config) -> tuple[str, ...]:
+    """Gains not tuned by default: Delta_bar (a bound of Assumption 3, it only enters as K2 + Delta_bar,
+    so K2 covers it), and gains the configuration does not use (zero gradient)."""
+    frozen = ["Delta_bar"]
+    if config.controller.differentiator != "filtered":
+        frozen.append("omega_f")
+    if not config.controller.shape.adapt_gamma:
+        frozen.append("eta_gamma")
+    return tuple(frozen)
+
+
+def default_bounds(config) -> dict:
+    """Bounds the controller itself imposes: gamma0 within the shape adaptation's clip."""
+    sh = config.controller.shape
+    return {"gamma0": (float(sh.gamma_min), float(sh.gamma_max))}
+
+
+class TuneReport(NamedTuple):
+    """What `tune` returns: the gains, the run, the report and how to save them."""
+
+    gains: object  # Gains, best on validation
+    config: object  # SimConfig of the evaluation run (controller and reference go into the gains file)
+    result: object  # autotune.TuneResult
+    report: dict  # JSON-ready: settings, tuning summary, held-out study statistics, requirements
+    text: str  # the report as `jaxslider tune` prints it
+    provenance: dict  # what the gains file records
+
+    @property
+    def feasible(self) -> bool:
+        return all(r["met"] for r in self.report["requirements"])
+
+    def plot(self, path=None):
+        """The tuning history figure (tuning.plots.plot_history); saved as PNG if path is given."""
+        from .plots import plot_history
+        return plot_history(self.result.history, path, free=list(self.result.free),
+                            title=f"jaxslider tune --preset {self.report['preset']}")
+
+    def save(self, out: str, plot: str | None = None) -> None:
+        """Write the gains file (jaxslider.gains/1, atomic) and, if asked, the history PNG (atomic)."""
+        from jaxslider.atomic import atomic_write
+        from jaxslider.gainsfile import write_gains_file
+        write_gains_file(out, self.gains, self.config.controller, self.config.reference, self.provenance)
+        if plot:
+            atomic_write(plot, lambda f: self.plot(f), binary=True)
+
+
+def setup(preset: str = "realistic", gains: str | None = None, overrides=(), seed: int = 0, duration=None, dt=None):
+    """(gains0, plant, config) of a preset, a gains file and NAME=VALUE overrides, validated as the CLI does."""
+    from jaxslider.commands.common import setup_from_args
+    ns = argparse.Namespace(preset=preset, gains=gains, overrides=list(overrides), magnetics=None, duration=duration,
+                            dt=dt, y0=None, seed=seed)
+    return setup_from_args(ns)
+
+
+def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), spec=None, sampling: str | None = None,
+         freeze=None, bounds: dict | None = None, checkpoint_dir: str | None = None, resume: bool = False,
+         progress: bool = True, log=print, setup_done=None, **options) -> TuneReport:
+    """Tune a preset's (or a gains file's) gains; keyword `options` are `DEFAULTS`' names.
+
+    Args:
+      preset: 'paper' | 'realistic' | 'nominal'; gains: a gains file to start from; overrides: NAME=VALUE
+        strings as `--set`; spec: uncertainty spec (UncertaintySpec, dict or file path; default the
+        preset's); sampling: 'random' | 'lhs' | 'sobol'.
+      options: realizations, val_realizations, test_realizations, iterations, horizon [s],
+        final_horizon [s] and final_iterations (a second stage at that horizon), settle [s],
+        chatter_weight, lr, patience, risk ('mean' | 'cvar:ALPHA' | 'worst'), require ('NAME<=BOUND',
+        ...), require_quantile, restarts, spread, devices ('auto' | N), seed, test_seed (default: seed),
+        budget [s] (wall time of the tuning loop), block (rollout checkpoint block [periods]).
+      freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
+        `default_bounds`).
+      log: called with each line of progress text (None: silent).
+    Returns a `TuneReport`. Raises ValueError naming the first bad setting.
+    """
+    unknown = sorted(set(options) - set(DEFAULTS))
+    if unknown:
+        raise ValueError(f"tune: unknown option '{unknown[0]}' (known: {', '.join(DEFAULTS)})")
+    o = {**DEFAULTS, **options}
+    risk = parse_risk(o["risk"])
+    reqs = tuple(parse_requirement(r) for r in o["require"])
+    _check(o)
+    parallel.request_cpu_devices(o["devices"])
+    say = log or (lambda *_: None)
+
+    import jax
+    from jaxslider import uncertainty
+    from jaxslider.gains import Gains
+    from .autotune import autotune
+    from .objective import Objective
+    from .realizations import TRAIN, VALIDATION, realization_set, study_set
+
+    gains0, plant, cfg = setup_done if setup_done is not None else setup(preset, gains, overrides, o["seed"])
+    if isinstance(spec, str):
+        spec = uncertainty.load_spec(spec)
+    elif isinstance(spec, dict):
+        spec = uncertainty.parse_spec(spec)
+    elif spec is None:
+        spec = uncertainty.default_spec(preset)
+    check_freeze(freeze)
+    freeze = default_frozen(cfg) if freeze is None else tuple(freeze)
+    bnds = {**default_bounds(cfg), **(bounds or {})}
+    if float(gains0.gamma0) < bnds["gamma0"][0] or float(gains0.gamma0) > bnds["gamma0"][1]:
+        raise ValueError(f"gamma0 = {float(gains0.gamma0):g} is outside the shape clip [{bnds['gamma0'][0]:g}, "
+                         f"{bnds['gamma0'][1]:g}] (shape.gamma_min, shape.gamma_max)")
+    obj = Objective(settle=o["settle"], w_chatter=o["chatter_weight"])
+    obj.window_start(cfg)
+    n_train, n_test = o["realizations"], o["test_realizations"]
+    n_val = n_train if o["val_realizations"] is None else o["val_realizations"]
+    test_seed = o["seed"] if o["test_seed"] is None else o["test_seed"]
+    train = realization_set(spec, plant, o["seed"], n_train, TRAIN, sampling)
+    val = realization_set(spec, plant, o["seed"], n_val, VALIDATION, sampling)
+    stages = [(dataclasses.replace(cfg, duration=o["horizon"]), o["iterations"])]
+    if o["final_iterations"]:
+        stages.append((dataclasses.replace(cfg, duration=o["final_horizon"] or cfg.duration), o["final_iterations"]))
+    for c, _ in stages:
+        obj.window_start(c)
+    n_dev = parallel.n_devices(o["devices"])
+    free = [n for n in Gains._fields if n not in freeze]
+    say(f"preset {preset}: tuning {len(free)} gains (frozen: {', '.join(freeze) or 'none'}) on {n_train} training "
+        f"realizations of the {'given' if spec is not uncertainty.DEFAULT_SPECS.get(preset) else preset} uncertainty "
+        f"spec (seed {o['seed']}), risk {risk}" + (f", requirements {', '.join(map(str, reqs))} at quantile "
+                                                     f"{o['require_quantile']:g}" if reqs else "")
+        + f"; {' then '.join(f'{k} iterations at {c.duration:g} s' for c, k in stages)}; selection on {n_val} "
+        f"validation realizations over {cfg.duration:g} s; Adam lr {o['lr']:g} (cosine decay), {o['restarts']} "
+        f"restart(s), {n_dev} device(s)")
+    t0 = time.perf_counter()
+    res = autotune(gains0, plant, stages[0][0], objective=obj, train=train, val=val, seed=o["seed"], stages=stages,
+                   val_config=cfg, learning_rate=o["lr"], freeze=freeze, bounds=bnds, patience=o["patience"],
+                   checkpoint_dir=checkpoint_dir, resume=resume, rollout_checkpoint=o["block"], progress=progress,
+                   risk=risk, requirements=reqs, quantile=o["require_quantile"], restarts=o["restarts"],
+                   spread=o["spread"], devices=n_dev, time_budget=o["budget"])
+    t_tune = time.perf_counter() - t0
+    h = res.history
+    say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {t_tune:.0f} s; best validation risk "
+        f"{res.best_val_loss:.4g} at iteration {res.best_iteration} (restart {res.best_restart})")
+
+    t1 = time.perf_counter()
+    held = _held_out(gains0, res.gains, plant, cfg, spec, sampling, test_seed, n_test, n_dev, obj, reqs,
+                     o["require_quantile"]) if n_test else None
+    t_eval = time.perf_counter() - t1
+    requirements = []
+    for j, r in enumerate(reqs):
+        frac = held["requirements"][str(r)]["after"]["fraction"] if held else math.nan
+        requirements.append(dict(requirement=str(r), quantile=o["require_quantile"], validation_c=res.val_constraints[j],
+                                 held_out_fraction=frac, met=bool(frac >= o["require_quantile"]) if held else
+                                 bool(res.val_constraints[j] <= 0),
+                                 held_out_value=held["requirements"][str(r)]["after"]["quantile_value"] if held else None))
+    report = dict(format="jaxslider.tune-report/1", preset=preset, seed=o["seed"], test_seed=test_seed,
+                  options={k: (list(v) if isinstance(v, tuple) else v) for k, v in o.items()}, risk=str(risk),
+                  devices=n_dev, frozen=list(freeze),
+                  tuning=dict(iterations=int(len(h.iteration)), stopped=res.stopped, seconds=t_tune,
+                              best_iteration=res.best_iteration, best_restart=res.best_restart,
+                              best_validation_risk=res.best_val_loss, feasible_on_validation=res.feasible,
+                              validation_realizations=n_val,
+                              validation_diverged=int(h.val_diverged[res.best_iteration]) if res.best_iteration >= 0
+                              else n_val),
+                  held_out=held, requirements=requirements, evaluation_seconds=t_eval,
+                  gains={"before": _floats(gains0), "after": _floats(res.gains)})
+    note = (f"jaxslider tune: risk {risk}, {len(h.iteration)} iterations ({res.stopped}), best on validation at "
+            f"{res.best_iteration}; {n_train} training / {n_val} validation realizations, horizon {o['horizon']:g} s; "
+            f"frozen: {', '.join(freeze) or 'none'}")
+    if held:
+        a = held["after"]["tracking_rms"]
+        note += (f"; held-out tracking RMS mean {a['mean']:.3e} m, p95 {a['p95']:.3e} m over {n_test} realizations "
+                 f"(robustness --seed {test_seed})")
+    provenance = {"preset": preset, "seed": int(o["seed"]), "note": note,
+                  "tuning_losses": [float(x) for x in h.train_loss if math.isfinite(x)]}
+    out = TuneReport(res.gains, cfg, res, report, "", provenance)
+    return out._replace(text=format_report(out))
+
+
+def _held_out(gains0, gains, plant, cfg, spec, sampling, test_seed, n, n_dev, obj, reqs, q) -> dict:
+    """Study statistics of Table 1 (before) and tuned (after) gains on the study's sample, and the
+    requirement fractions with the tuning definitions."""
+    import jax
+    from jaxslider import robustness
+    from .objective import batch_terms
+    from .realizations import max_delay, study_set
+    confs = [robustness.Configuration("before", "starting gains", gains0, cfg),
+             robustness.Configuration("after", "tuned gains", gains, cfg)]
+    study, _ = robustness.run_study(confs, plant, spec, n, test_seed, n_devices=n_dev, method=sampling)
+    out = {}
+    for name in ("before", "after"):
+        c = study["configurations"][name]
+        out[name] = {k: c[k] for k in ("tracking_rms", "max_abs_error", "max_abs_voltage", "saturated_fraction",
+                                       "diverged_fraction", "n_diverged")}
+    out["count"], out["seed"] = n, test_seed
+    out["requirements"] = {}
+    if reqs:
+        test = study_set(spec, plant, test_seed, n, sampling)
+        c2 = dataclasses.replace(cfg, max_delay=max(cfg.max_delay, max_delay(test)))
+        f = jax.jit(lambda g: batch_terms(g, test, c2, obj))
+        terms = {name: jax.tree.map(np.asarray, f(g)) for name, g in (("before", gains0), ("after", gains))}
+        for r in reqs:
+            out["requirements"][str(r)] = {}
+            for name, t in terms.items():
+                g = np.where(t.diverged, np.inf, getattr(t, r.field))
+                out["requirements"][str(r)][name] = dict(fraction=satisfied_fraction(g, r),
+                                                         quantile_value=float(np.quantile(g, q)))
+    return out
+
+
+def format_report(rep: TuneReport) -> str:
+    r = rep.report
+    lines = []
+    held = r["held_out"]
+    if held:
+        lines.append(f"\nheld out: {held['count']} realizations of the uncertainty spec, {rep.config.duration:g} s "
+                     f"(= jaxslider robustness --seed {held['seed']} --realizations {held['count']})")
+        lines.append(f"{'gains':<8}{'RMS mean':>11}{'p95':>11}{'p99':>11}{'max':>11}{'max|y-r| p99':>14}"
+                     f"{'max|u|':>9}{'saturated':>11}{'diverged':>10}")
+        lines.append(f"{'':<8}{'[m]':>11}{'[m]':>11}{'[m]':>11}{'[m]':>11}{'[m]':>14}{'[V]':>9}")
+        for name in ("before", "after"):
+            h = held[name]
+            t = h["tracking_rms"]
+            fmt = lambda v, w=11: f"{v:{w}.3e}" if v is not None else f"{'-':>{w}}"
+            lines.append(f"{name:<8}{fmt(t['mean'])}{fmt(t['p95'])}{fmt(t['p99'])}{fmt(t['max'])}"
+                         f"{fmt(h['max_abs_error']['p99'], 14)}"
+                         f"{(h['max_abs_voltage']['max'] or math.nan):9.3g}{h['saturated_fraction']:11.3f}"
+                         f"{h['n_diverged']:>6d}/{held['count']}")
+    for q in r["requirements"]:
+        met = "met" if q["met"] else "NOT met"
+        frac = q["held_out_fraction"]
+        lines.append(f"requirement {q['requirement']} on {q['quantile']:.3g} of plants: {met} (held out: "
+                     f"{frac:.3f} of realizations meet it, their {100 * q['quantile']:g}th percentile {q['held_out_value']:.3g}; "
+                     f"validation c = {q['validation_c']:+.3g})")
+    lines.append(f"(tuning {r['tuning']['seconds']:.0f} s, evaluation {r['evaluation_seconds']:.0f} s; RMS of y - r "
+                 f"after one period as in jaxslider robustness; requirements after {r['options']['settle']:g} s)")
+    return "\n".join(lines)
+
+
+def check_freeze(freeze) -> None:
+    from jaxslider.gains import Gains
+    for n in freeze or ():
+        if n not in Gains._fields:
+            raise ValueError(f"--freeze: unknown gain '{n}' (known: {', '.join(Gains._fields)})")
+
+
+def _floats(gains) -> dict:
+    return {k: float(v) for k, v in gains._asdict().items()}
+
+
+def _check(o: dict) -> None:
+    def integer(name, low):
+        v = o[name]
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+            raise ValueError(f"--{name.replace('_', '-')} = {v!r} must be an integer >= {low}")
+    for name, low in (("realizations", 1), ("test_realizations", 0), ("iterations", 1), ("patience", 0),
+                      ("final_iterations", 0), ("restarts", 1), ("block", 0)):
+        integer(name, low)
+    if o["val_realizations"] is not None:
+        integer("val_realizations", 1)
+    for name in ("horizon", "lr"):
+        if not (isinstance(o[name], (int, float)) and math.isfinite(o[name]) and o[name] > 0):
+            raise ValueError(f"--{name} = {o[name]!r} must be finite and > 0")
+    for name in ("final_horizon", "budget"):
+        v = o[name]
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ValueError(f"--{name.replace('_', '-')} = {v!r} must be finite and > 0 [s]")
+    if not (math.isfinite(o["chatter_weight"]) and o["chatter_weight"] >= 0):
+        raise ValueError(f"--chatter-weight = {o['chatter_weight']!r} must be finite and >= 0")
+    if not (math.isfinite(o["spread"]) and o["spread"] >= 0):
+        raise ValueError(f"--spread = {o['spread']!r} must be finite and >= 0")
+    if not (math.isfinite(o["settle"]) and 0 <= o["settle"] < o["horizon"]):
+        raise ValueError(f"--settle = {o['settle']!r} must be >= 0 and shorter than --horizon = {o['horizon']!r} [s]")
+    if not (0 < o["require_quantile"] <= 1):
+        raise ValueError(f"--require-quantile = {o['require_quantile']!r} must be in (0, 1]")
+    if o["devices"] != "auto" and not (str(o["devices"]).isdigit() and int(o["devices"]) >= 1):
+        raise ValueError(f"--devices = {o['devices']!r} must be 'auto' or an integer >= 1")

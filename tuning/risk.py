@@ -1,0 +1,165 @@
+"""Risk measures over realizations and requirements as constraints (augmented Lagrangian).
+
+Risk of the per-realization losses L_1..L_B (`Risk`, `--risk`):
+
+    mean         (1/B) sum_i L_i
+    cvar:ALPHA   CVaR_alpha: the mean of the worst (1 - alpha) fraction, m = (1 - alpha) B
+                 realizations; when m is not an integer the boundary realization counts with
+                 weight frac(m) (Rockafellar & Uryasev 2000: min_t t + sum_i max(L_i - t, 0) / m)
+    worst        max_i L_i  (= CVaR with m = 1)
+
+All three are sum_i w_i L_i with weights w (sum 1) that depend on the order of the L_i only, so
+they are piecewise linear in L and their gradient is sum_i w_i grad L_i with w held fixed: the
+exact gradient wherever no two losses tie, a subgradient where they do. No smoothing is needed
+(or used) for the gradient; `risk_weights` returns w under stop_gradient.
+
+Requirements (`Requirement`, `--require NAME<=BOUND`, at quantile q, `--require-quantile`):
+the per-realization metric g_i (rms, max_error, max_voltage, chatter; `tuning.objective.Terms`)
+must satisfy g_i <= BOUND on a fraction q of the plants. Over a batch this is the constraint
+
+    c = Q_q(g) / BOUND - 1 <= 0,       Q_q: the q-quantile, linear interpolation (numpy's default)
+
+(again a fixed-weight combination of two order statistics, so its gradient is exact). Each
+constraint enters the tuning loss through the Powell-Hestenes-Rockafellar augmented Lagrangian
+
+    psi(c, lam, rho) = (max(0, lam + rho c)^2 - lam^2) / (2 rho)
+
+and its multiplier is updated from the validation realizations, lam <- max(0, lam + rho c_val),
+every validation: a requirement that holds (c < 0, lam = 0) adds nothing to the loss or its
+gradient, one that is violated is pushed until it holds.
+"""
+from __future__ import annotations
+
+import math
+import re
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+METRICS = {  # requirement name -> (Terms field, unit, description)
+    "rms": ("rms_error", "m", "tracking RMS of y - r after the settling time"),
+    "max_error": ("max_error", "m", "max |y - r| after the settling time"),
+    "max_voltage": ("max_abs_u", "V", "max |u| commanded over the run"),
+    "chatter": ("chatter", "V", "RMS of the period-to-period change of u"),
+}
+
+
+class Risk(NamedTuple):
+    kind: str  # 'mean' | 'cvar' | 'worst'
+    alpha: float = 0.0  # cvar only, in [0, 1)
+
+    def __str__(self):
+        return f"cvar:{self.alpha:g}" if self.kind == "cvar" else self.kind
+
+    def tail(self, n: int) -> float:
+        """m: how many realizations (possibly fractional) the risk averages over."""
+        if self.kind == "mean":
+            return float(n)
+        if self.kind == "worst":
+            return 1.0
+        return max((1.0 - self.alpha) * n, 1.0)
+
+
+def parse_risk(text) -> Risk:
+    """'mean' | 'worst' | 'cvar:ALPHA' (0 <= ALPHA < 1) -> Risk; ValueError names what is wrong."""
+    if isinstance(text, Risk):
+        return text
+    t = str(text).strip().lower()
+    if t in ("mean", "worst"):
+        return Risk(t)
+    m = re.fullmatch(r"cvar:(.+)", t)
+    if m:
+        try:
+            alpha = float(m.group(1))
+        except ValueError:
+            alpha = math.nan
+        if not (0.0 <= alpha < 1.0):
+            raise ValueError(f"risk '{text}': ALPHA of cvar:ALPHA must be a number in [0, 1), e.g. cvar:0.9")
+        return Risk("cvar", alpha)
+    raise ValueError(f"risk '{text}' is unknown (allowed: mean, worst, cvar:ALPHA with ALPHA in [0, 1))")
+
+
+def risk_weights(losses, risk: Risk):
+    """(B,) weights w, sum 1, with risk(L) = sum_i w_i L_i (module docstring); no gradient."""
+    losses = jax.lax.stop_gradient(losses)
+    n = losses.shape[-1]
+    m = risk.tail(n)
+    order = jnp.argsort(-losses, axis=-1, stable=True)  # worst first; ties by index
+    rank = jnp.argsort(order, axis=-1, stable=True)
+    w = jnp.clip(m - rank.astype(losses.dtype), 0.0, 1.0) / m
+    return w
+
+
+def risk_value(losses, risk: Risk):
+    """risk(L) of (..., B) losses: sum_i w_i L_i, differentiable (weights fixed)."""
+    return jnp.sum(risk_weights(losses, risk) * losses, axis=-1)
+
+
+def quantile_weights(x, q: float):
+    """(B,) weights w with Q_q(x) = sum_i w_i x_i (linear interpolation, as numpy.quantile); no gradient."""
+    x = jax.lax.stop_gradient(x)
+    n = x.shape[-1]
+    h = (n - 1) * q
+    lo, frac = int(math.floor(h)), h - math.floor(h)
+    hi = min(lo + 1, n - 1)
+    order = jnp.argsort(x, axis=-1, stable=True)
+    rank = jnp.argsort(order, axis=-1, stable=True)
+    return jnp.where(rank == lo, 1.0 - frac, 0.0) + jnp.where(rank == hi, frac, 0.0)
+
+
+class Requirement(NamedTuple):
+    metric: str  # key of METRICS
+    bound: float  # in the metric's unit
+
+    def __str__(self):
+        return f"{self.metric}<={self.bound:g}"
+
+    @property
+    def field(self) -> str:
+        return METRICS[self.metric][0]
+
+    @property
+    def unit(self) -> str:
+        return METRICS[self.metric][1]
+
+
+def parse_requirement(text) -> Requirement:
+    """'NAME<=BOUND' -> Requirement; ValueError names the metric and the allowed forms."""
+    if isinstance(text, Requirement):
+        return text
+    m = re.fullmatch(r"\s*([a-z_]+)\s*<=\s*(\S+)\s*", str(text))
+    if not m:
+        raise ValueError(f"requirement '{text}': expected NAME<=BOUND, e.g. max_error<=80e-9 "
+                         f"(NAME one of {', '.join(METRICS)})")
+    name, raw = m.groups()
+    if name not in METRICS:
+        raise ValueError(f"requirement '{text}': unknown metric '{name}' (allowed: {', '.join(METRICS)})")
+    try:
+        bound = float(raw)
+    except ValueError:
+        bound = math.nan
+    if not (math.isfinite(bound) and bound > 0):
+        raise ValueError(f"requirement '{text}': BOUND must be a finite number > 0 [{METRICS[name][1]}]")
+    return Requirement(name, bound)
+
+
+def constraint_value(g, req: Requirement, q: float):
+    """c = Q_q(g) / bound - 1 for (..., B) metric values g (differentiable, weights fixed)."""
+    return jnp.sum(quantile_weights(g, q) * g, axis=-1) / req.bound - 1.0
+
+
+def augmented_lagrangian(c, lam, rho):
+    """psi(c, lam, rho) of the module docstring, elementwise."""
+    return (jnp.maximum(0.0, lam + rho * c) ** 2 - lam**2) / (2.0 * rho)
+
+
+def update_multiplier(lam, c, rho):
+    return np.maximum(0.0, lam + rho * c)
+
+
+def satisfied_fraction(g: np.ndarray, req: Requirement) -> float:
+    """Fraction of realizations whose metric meets the bound (non-finite values fail)."""
+    g = np.asarray(g, np.float64)
+    return float(np.mean(np.isfinite(g) & (g <= req.bound))) if g.size else math.nan
