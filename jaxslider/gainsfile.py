@@ -443,15 +443,21 @@ def _write_text(f, text: str) -> None:
     f.write(text)
 
 
-def write_gains_file(path, gains: Gains, controller: ControllerConfig, reference: Reference, provenance: dict) -> None:
-    """Validate (as `read_gains_file` would) and write atomically: on any failure the target is
-    left as it was (absent or intact), never truncated."""
+def gains_file_text(gains: Gains, controller: ControllerConfig, reference: Reference, provenance: dict) -> str:
+    """The gains file's text, validated as `read_gains_file` would read it (GainsFileError names the field)."""
     obj = gains_file_dict(gains, controller, reference, provenance)
     parse_gains_dict(obj)  # names the first bad field (NaN, range, type, centres)
     text = dumps(obj)
     back = parse_gains_dict(strictload.loads(text))
     if back.controller != controller or back.reference != reference:
         raise GainsFileError("the controller settings would not read back identically")
+    return text
+
+
+def write_gains_file(path, gains: Gains, controller: ControllerConfig, reference: Reference, provenance: dict) -> None:
+    """Validate (as `read_gains_file` would) and write atomically: on any failure the target is
+    left as it was (absent or intact), never truncated."""
+    text = gains_file_text(gains, controller, reference, provenance)
     atomic_write(path, lambda f: _write_text(f, text))
 
 

@@ -301,3 +301,28 @@ def test_tune_command_writes_gains_plot_and_resumes(tmp_path, capsys):
     rc = main([*common, "--iterations", "3", "--resume", str(out) + ".ckpt"])
     assert rc == 0 and "stopped after 3 iterations" in capsys.readouterr().out
     assert len(read_gains_file(out).provenance["tuning_losses"]) == 3
+
+
+def test_tune_from_gains_that_diverge_everywhere_says_so_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "g.json"
+    rc = main(["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "2",
+               "--test-realizations", "0", "--iterations", "2", "--no-progress", "--set", "p3=1e-12",
+               "--checkpoint-dir", "", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 1 and err.count("\n") == 1 and "diverged" in err and "Traceback" not in err, err
+    assert not out.exists()
+
+
+def test_an_unmet_requirement_exits_3_and_still_writes_the_best_gains(tmp_path, capsys):
+    import json as _json
+    out, report = tmp_path / "g.json", tmp_path / "r.json"
+    rc = main(["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "2",
+               "--test-realizations", "2", "--iterations", "2", "--no-progress", "--require", "max_error<=1e-12",
+               "--checkpoint-dir", "", "--out", str(out), "--report", str(report)])
+    text = capsys.readouterr().out
+    assert rc == 3 and "requirement max_error<=1e-12 not met" in text, text
+    assert out.exists() and report.exists()
+    rep = _json.loads(report.read_text())
+    req = rep["requirements"][0]
+    assert req["requirement"] == "max_error<=1e-12" and req["held_out_fraction"] == 0.0 and not req["met"]
+    assert rep["held_out"]["after"]["tracking_rms"]["mean"] > 0

@@ -488,7 +488,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                 smooth_quantizer=bool(smooth_quantizer))
     path = os.path.join(checkpoint_dir, CHECKPOINT_FILE) if checkpoint_dir else None
     if path and resume and os.path.exists(path):
-        z, opt_state, state, hist = load_checkpoint(path, meta, z, opt_state, fields)
+        z, opt_state, state, hist = load_checkpoint(path, meta, z, opt_state, fields, state_fresh=state)
         if state["stopped"] in ("iterations", "budget"):  # a finished run may be given more iterations or time
             state["stopped"] = ""  # (the default learning-rate schedule then follows the new total)
 

@@ -31,7 +31,7 @@ DEFAULTS = dict(
     realizations=8, val_realizations=None, test_realizations=64, iterations=150, horizon=0.5,
     final_horizon=None, final_iterations=0, settle=0.05, chatter_weight=0.1, lr=0.1, patience=40,
     risk="mean", require=(), require_quantile=0.99, restarts=1, spread=0.5, devices="auto", seed=0,
-    test_seed=None, budget=None, block=100,
+    test_seed=None, budget=None, block=100, grad_quantizer="noise",
 )
 EXIT_INFEASIBLE = 3
 
@@ -73,13 +73,20 @@ class TuneReport(NamedTuple):
         return plot_history(self.result.history, path, free=list(self.result.free),
                             title=f"jaxslider tune --preset {self.report['preset']}")
 
-    def save(self, out: str, plot: str | None = None) -> None:
-        """Write the gains file (jaxslider.gains/1, atomic) and, if asked, the history PNG (atomic)."""
-        from jaxslider.atomic import atomic_write
-        from jaxslider.gainsfile import write_gains_file
-        write_gains_file(out, self.gains, self.config.controller, self.config.reference, self.provenance)
+    def save(self, out: str, plot: str | None = None, report: str | None = None) -> None:
+        """Write the gains file (jaxslider.gains/1) and, if asked, the history PNG and the report JSON:
+        all or nothing (jaxslider.atomic.atomic_write_many)."""
+        import json
+        from jaxslider.atomic import atomic_write_many
+        from jaxslider.gainsfile import gains_file_text
+        text = gains_file_text(self.gains, self.config.controller, self.config.reference, self.provenance)
+        items = [(out, lambda f: f.write(text), False)]
         if plot:
-            atomic_write(plot, lambda f: self.plot(f), binary=True)
+            items.append((plot, lambda f: self.plot(f), True))
+        if report:
+            body = json.dumps(self.report, indent=1, allow_nan=False, default=float)
+            items.append((report, lambda f: f.write(body), False))
+        atomic_write_many(items)
 
 
 def setup(preset: str = "realistic", gains: str | None = None, overrides=(), seed: int = 0, duration=None, dt=None):
@@ -103,7 +110,9 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), s
         final_horizon [s] and final_iterations (a second stage at that horizon), settle [s],
         chatter_weight, lr, patience, risk ('mean' | 'cvar:ALPHA' | 'worst'), require ('NAME<=BOUND',
         ...), require_quantile, restarts, spread, devices ('auto' | N), seed, test_seed (default: seed),
-        budget [s] (wall time of the tuning loop), block (rollout checkpoint block [periods]).
+        budget [s] (wall time of the tuning loop), block (rollout checkpoint block [periods]),
+        grad_quantizer ('noise': the quantiser's additive-noise model in gradient passes; 'round': the
+        true quantiser with a straight-through derivative, as before issue 12).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
       log: called with each line of progress text (None: silent).
@@ -165,7 +174,8 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), s
                    val_config=cfg, learning_rate=o["lr"], freeze=freeze, bounds=bnds, patience=o["patience"],
                    checkpoint_dir=checkpoint_dir, resume=resume, rollout_checkpoint=o["block"], progress=progress,
                    risk=risk, requirements=reqs, quantile=o["require_quantile"], restarts=o["restarts"],
-                   spread=o["spread"], devices=n_dev, time_budget=o["budget"])
+                   spread=o["spread"], devices=n_dev, time_budget=o["budget"],
+                   smooth_quantizer=o["grad_quantizer"] == "noise")
     t_tune = time.perf_counter() - t0
     h = res.history
     say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {t_tune:.0f} s; best validation risk "
@@ -300,6 +310,8 @@ def _check(o: dict) -> None:
         raise ValueError(f"--spread = {o['spread']!r} must be finite and >= 0")
     if not (math.isfinite(o["settle"]) and 0 <= o["settle"] < o["horizon"]):
         raise ValueError(f"--settle = {o['settle']!r} must be >= 0 and shorter than --horizon = {o['horizon']!r} [s]")
+    if o["grad_quantizer"] not in ("noise", "round"):
+        raise ValueError(f"--grad-quantizer = {o['grad_quantizer']!r} is unknown (allowed: noise, round)")
     if not (0 < o["require_quantile"] <= 1):
         raise ValueError(f"--require-quantile = {o['require_quantile']!r} must be in (0, 1]")
     if o["devices"] != "auto" and not (str(o["devices"]).isdigit() and int(o["devices"]) >= 1):

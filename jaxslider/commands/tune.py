@@ -18,6 +18,8 @@ from tuning.job import DEFAULTS, EXIT_INFEASIBLE
 
 from .common import add_setup_args
 
+MAX_REALIZATIONS = 4096  # per set and restart: a tuning batch is held in memory with its gradients
+
 
 def register(sub):
     d = DEFAULTS
@@ -49,6 +51,9 @@ def register(sub):
     p.add_argument("--final-iterations", type=int, default=d["final_iterations"], metavar="K",
                    help="further steps at --final-horizon (default %(default)s)")
     p.add_argument("--final-horizon", type=float, metavar="S", help="horizon of the final steps [s] (default: --duration)")
+    p.add_argument("--grad-quantizer", choices=("noise", "round"), default=d["grad_quantizer"],
+                   help="sensor quantiser in gradient passes: its additive-noise model (q^2/12) or the true rounding "
+                        "with a straight-through derivative (default %(default)s; evaluations always round)")
     p.add_argument("--budget", type=float, metavar="S", help="stop tuning after this wall time [s]")
     p.add_argument("--settle", type=float, default=d["settle"], metavar="S",
                    help="start of the evaluation window of the loss [s] (default %(default)s)")
@@ -71,13 +76,17 @@ def register(sub):
 
 def run(args) -> int:
     # cheap checks first: no JAX work before the input is known good
+    from .common import check_output
     for name, path, ext in (("--out", args.out, ".json"), ("--plot", args.plot, ".png"), ("--report", args.report, ".json")):
-        if path is None:
-            continue
-        if not path.endswith(ext) or path == ext:
-            raise ValueError(f"{name} '{path}': must be a file name ending in {ext}")
-        if not os.path.isdir(os.path.dirname(os.path.abspath(path))):
-            raise ValueError(f"{name} {path}: folder does not exist")
+        check_output(name, path, ext)
+    check_output("--checkpoint-dir", args.checkpoint_dir or None, folder=True)
+    for name, v, high in (("--realizations", args.realizations, MAX_REALIZATIONS),
+                          ("--val-realizations", args.val_realizations, MAX_REALIZATIONS),
+                          ("--test-realizations", args.test_realizations, 1 << 20),
+                          ("--restarts", args.restarts, 64), ("--iterations", args.iterations, 10**6),
+                          ("--final-iterations", args.final_iterations, 10**6)):
+        if v is not None and v > high:
+            raise ValueError(f"{name} = {v} must be <= {high}")
     freeze = None if args.freeze is None else tuple(n.strip() for n in args.freeze.split(",") if n.strip())
     if args.resume is not None:
         if not os.path.isfile(os.path.join(args.resume, "checkpoint.npz")):
@@ -92,7 +101,8 @@ def run(args) -> int:
                    final_horizon=args.final_horizon, final_iterations=args.final_iterations, settle=args.settle,
                    chatter_weight=args.chatter_weight, lr=args.lr, patience=args.patience, risk=args.risk,
                    require=tuple(args.require), require_quantile=args.require_quantile, restarts=args.restarts,
-                   devices=args.devices, seed=args.seed, test_seed=args.test_seed, budget=args.budget)
+                   devices=args.devices, seed=args.seed, test_seed=args.test_seed, budget=args.budget,
+                   grad_quantizer=args.grad_quantizer)
     from tuning.job import _check, check_freeze
     check_freeze(freeze)
     from tuning.risk import parse_requirement, parse_risk
@@ -121,13 +131,8 @@ def run(args) -> int:
         from ..simulate import RolloutError
         raise RolloutError(f"every validation realization diverged with every gains tried; nothing written to "
                            f"{args.out} (start from gains that are stable: jaxslider simulate --preset {args.preset})")
-    rep.save(args.out, plot=args.plot)
-    print(f"wrote {args.out}" + (f" and {args.plot}" if args.plot else ""))
-    if args.report:
-        import json
-        from ..atomic import atomic_write
-        atomic_write(args.report, lambda f: f.write(json.dumps(rep.report, indent=1, allow_nan=False, default=float)))
-        print(f"wrote {args.report}")
+    rep.save(args.out, plot=args.plot, report=args.report)
+    print("wrote " + ", ".join(p for p in (args.out, args.plot, args.report) if p))
     unmet = [q for q in rep.report["requirements"] if not q["met"]]
     if unmet:
         q = unmet[0]
