@@ -62,6 +62,7 @@ from .realizations import TRAIN, VALIDATION, Realizations, max_delay, realizatio
 from .risk import (Requirement, Risk, augmented_lagrangian, constraint_value, parse_requirement, parse_risk,
                    risk_value, risk_weights, quantile_weights, update_multiplier)
 
+ACCEPT = 1.5  # an iterate whose training risk exceeds ACCEPT x its restart's best so far is rejected
 BOUND_MARGIN = 1e-3  # fraction of a bounded range's width by which a start on a closed bound is moved inside
 
 
@@ -291,7 +292,7 @@ def _gains_of(z, *, transforms):
 
 @functools.partial(jax.jit, static_argnames=("transforms", "objective", "opt", "clip_norm", "risk", "reqs", "q", "rho",
                                               "fields"))
-def _update(z, opt_state, lam, terms, jac, *, transforms, objective, opt, clip_norm, risk, reqs, q, rho, fields):
+def _update(z, opt_state, lam, scale, terms, jac, *, transforms, objective, opt, clip_norm, risk, reqs, q, rho, fields):
     """From the (R, B) terms and jacobian rows of every restart: (z', opt_state', risk (R,), constraints (R, m),
     |grad_z| (R,), diverged (R,)). One program whatever the number of devices (parallel.py)."""
     tr = dict(transforms)
@@ -306,7 +307,7 @@ def _update(z, opt_state, lam, terms, jac, *, transforms, objective, opt, clip_n
     g_gains = jax.tree.map(lambda J: sum(jnp.sum(wt * J[..., row], axis=1) for wt, row in coef), jac)
     mask = _free_mask(jax.tree.map(lambda a: a[0], z), transforms)
 
-    def update(z_r, g_r, st_r):
+    def update(z_r, g_r, st_r, scale_r):
         _, vjp = jax.vjp(lambda zz: from_unconstrained(zz, tr), z_r)
         (g_z,) = vjp(g_r)
         g_z = jax.tree.map(lambda g, fr: jnp.where(fr, g, 0.0), g_z, mask)
@@ -314,11 +315,11 @@ def _update(z, opt_state, lam, terms, jac, *, transforms, objective, opt, clip_n
         if clip_norm > 0:
             g_z, _ = optax.clip_by_global_norm(clip_norm).update(g_z, optax.EmptyState())
         upd, st_r = opt.update(g_z, st_r, z_r)
-        z_new = optax.apply_updates(z_r, upd)
+        z_new = optax.apply_updates(z_r, jax.tree.map(lambda u: scale_r * u, upd))
         z_new = jax.tree.map(lambda new, old, fr: jnp.where(fr, new, old), z_new, z_r, mask)
         return z_new, st_r, norm
 
-    z_new, opt_state, norm = jax.vmap(update)(z, g_gains, opt_state)
+    z_new, opt_state, norm = jax.vmap(update)(z, g_gains, opt_state, scale)
     return z_new, opt_state, f, c, norm, jnp.sum(terms.diverged, axis=1)
 
 
@@ -462,10 +463,10 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                                risk=risk, reqs=reqs, q=float(quantile), rho=float(rho), fields=metric_fields)
     val_reduce = functools.partial(_val_reduce, objective=objective, risk=risk, reqs=reqs, q=float(quantile))
 
-    def train_step(stage, z, opt_state, lam):
+    def train_step(stage, z, opt_state, lam, scale):
         gains_r = _gains_of(z, transforms=static_tr)
         terms, jac = jac_maps[stage](tr_lay.gains(gains_r), tr_lay.plants, tr_lay.keys)
-        return update(z, opt_state, lam, _split(terms, R, tr_lay.B), _split(jac, R, tr_lay.B))
+        return update(z, opt_state, lam, scale, _split(terms, R, tr_lay.B), _split(jac, R, tr_lay.B))
 
     def val_eval(z):
         terms = val_map(va_lay.gains(_gains_of(z, transforms=static_tr)), va_lay.plants, va_lay.keys)
@@ -478,7 +479,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     m = len(reqs)
     state = dict(k=0, best_key=[1, math.inf], best_val=math.inf, best_iter=-1, best_restart=0,
                  best=gains_dict(start), best_c=[math.nan] * m, since=0, stopped="", elapsed=0.0,
-                 lam=[[0.0] * m for _ in range(R)])
+                 lam=[[0.0] * m for _ in range(R)], scale=[1.0] * R, best_train=[math.inf] * R, rejected=0)
+    z_good, opt_good = z, opt_state  # each restart's last accepted iterate (step rejection)
     hist = empty_history(fields)
     meta = fingerprint(gains0, plant, [repr(c) for c, _ in stages], specs, objective, train, val, freeze, bounds,
                        clip_norm, patience, validate_every, rollout_checkpoint, opt_state,
@@ -488,14 +490,16 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                 smooth_quantizer=bool(smooth_quantizer))
     path = os.path.join(checkpoint_dir, CHECKPOINT_FILE) if checkpoint_dir else None
     if path and resume and os.path.exists(path):
-        z, opt_state, state, hist = load_checkpoint(path, meta, z, opt_state, fields, state_fresh=state)
+        pair, opt_pair, state, hist = load_checkpoint(path, meta, _stack(z, z), _stack(opt_state, opt_state), fields,
+                                                      state_fresh=state)
+        (z, z_good), (opt_state, opt_good) = _unstack(pair), _unstack(opt_pair)
         if state["stopped"] in ("iterations", "budget"):  # a finished run may be given more iterations or time
             state["stopped"] = ""  # (the default learning-rate schedule then follows the new total)
 
     def save():
         if path:
             os.makedirs(checkpoint_dir, exist_ok=True)
-            save_checkpoint(path, meta, z, opt_state, state, hist)
+            save_checkpoint(path, meta, _stack(z, z_good), _stack(opt_state, opt_good), state, hist)
 
     t_start = time.perf_counter() - state["elapsed"]
     bar = None
@@ -507,14 +511,25 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
             k = state["k"]
             gains_k = _gains_lists(jax.vmap(lambda zz: from_unconstrained(zz, transforms))(z))
             lam = jnp.asarray(state["lam"], jnp.float64).reshape(R, m)
-            z_new, opt_new, loss, _, gnorm, ndiv = train_step(stage_of[k], z, opt_state, lam)
+            scale = jnp.asarray(state["scale"], jnp.float64)
+            z_new, opt_new, loss, _, gnorm, ndiv = train_step(stage_of[k], z, opt_state, lam, scale)
             v_loss, v_c, v_div = [math.nan] * R, np.full((R, m), np.nan), [-1] * R
             if k % validate_every == 0:
                 v_loss, v_c, v_div = val_eval(z)
                 v_loss, v_c, v_div = np.asarray(v_loss).tolist(), np.asarray(v_c), np.asarray(v_div).tolist()
             loss, gnorm, ndiv = np.asarray(loss).tolist(), np.asarray(gnorm).tolist(), np.asarray(ndiv).tolist()
+            # step rejection: an iterate whose training risk rose above ACCEPT x the best so far is
+            # dropped, the restart goes back to its last accepted iterate and halves its step scale
+            accept = np.array([not (loss[r] > ACCEPT * state["best_train"][r]) for r in range(R)])
             # commit the iteration (all or nothing: an interrupt above leaves the previous state)
-            z, opt_state = z_new, opt_new
+            z_good, opt_good = _select(accept, z, z_good), _select(accept, opt_state, opt_good)
+            z, opt_state = _select(accept, z_new, z_good), _select(accept, opt_new, opt_good)
+            for r in range(R):
+                if accept[r]:
+                    state["best_train"][r] = min(state["best_train"][r], loss[r])
+                else:
+                    state["scale"][r] *= 0.5
+                    state["rejected"] += 1
             if not math.isnan(v_loss[0]):
                 state["lam"] = update_multiplier(np.asarray(state["lam"]).reshape(R, m), v_c, rho).tolist()
                 improved = False
@@ -567,6 +582,20 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                       final_gains=final, history=_history_arrays(hist, r, m), stopped=state["stopped"], free=free,
                       best_restart=r, feasible=all(c <= 0 for c in best_c), val_constraints=best_c,
                       multipliers=tuple(np.asarray(state["lam"]).reshape(R, m)[r].tolist()))
+
+
+def _select(mask, a, b):
+    """Per restart (leading axis R): a where mask, else b."""
+    m = jnp.asarray(mask)
+    return jax.tree.map(lambda x, y: jnp.where(m.reshape((-1,) + (1,) * (jnp.ndim(x) - 1)), x, y), a, b)
+
+
+def _stack(a, b):
+    return jax.tree.map(lambda x, y: jnp.stack([x, y]), a, b)
+
+
+def _unstack(t):
+    return jax.tree.map(lambda x: x[0], t), jax.tree.map(lambda x: x[1], t)
 
 
 def _gains_lists(gains) -> dict:
