@@ -63,6 +63,7 @@ from .risk import (Requirement, Risk, augmented_lagrangian, constraint_value, pa
                    risk_value, risk_weights, quantile_weights, update_multiplier)
 
 ACCEPT = 1.5  # an iterate whose training risk exceeds ACCEPT x its restart's best so far is rejected
+GROW = 1.2  # step-scale growth after an accepted iterate (halved after a rejected one), up to 1
 BOUND_MARGIN = 1e-3  # fraction of a bounded range's width by which a start on a closed bound is moved inside
 
 
@@ -519,7 +520,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                 v_loss, v_c, v_div = np.asarray(v_loss).tolist(), np.asarray(v_c), np.asarray(v_div).tolist()
             loss, gnorm, ndiv = np.asarray(loss).tolist(), np.asarray(gnorm).tolist(), np.asarray(ndiv).tolist()
             # step rejection: an iterate whose training risk rose above ACCEPT x the best so far is
-            # dropped, the restart goes back to its last accepted iterate and halves its step scale
+            # dropped, the restart goes back to its last accepted iterate and halves its step scale;
+            # each accepted iterate grows the scale again by GROW, up to 1 (a trust region on the step)
             accept = np.array([not (loss[r] > ACCEPT * state["best_train"][r]) for r in range(R)])
             # commit the iteration (all or nothing: an interrupt above leaves the previous state)
             z_good, opt_good = _select(accept, z, z_good), _select(accept, opt_state, opt_good)
@@ -527,6 +529,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
             for r in range(R):
                 if accept[r]:
                     state["best_train"][r] = min(state["best_train"][r], loss[r])
+                    state["scale"][r] = min(1.0, state["scale"][r] * GROW)
                 else:
                     state["scale"][r] *= 0.5
                     state["rejected"] += 1

@@ -128,12 +128,11 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), s
     parallel.request_cpu_devices(o["devices"])
     say = log or (lambda *_: None)
 
-    import jax
     from jaxslider import uncertainty
     from jaxslider.gains import Gains
     from .autotune import autotune
     from .objective import Objective
-    from .realizations import TRAIN, VALIDATION, realization_set, study_set
+    from .realizations import TRAIN, VALIDATION, realization_set
 
     gains0, plant, cfg = setup_done if setup_done is not None else setup(preset, gains, overrides, o["seed"])
     if isinstance(spec, str):
@@ -187,11 +186,12 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), s
     t_eval = time.perf_counter() - t1
     requirements = []
     for j, r in enumerate(reqs):
-        frac = held["requirements"][str(r)]["after"]["fraction"] if held else math.nan
-        requirements.append(dict(requirement=str(r), quantile=o["require_quantile"], validation_c=res.val_constraints[j],
-                                 held_out_fraction=frac, met=bool(frac >= o["require_quantile"]) if held else
-                                 bool(res.val_constraints[j] <= 0),
-                                 held_out_value=held["requirements"][str(r)]["after"]["quantile_value"] if held else None))
+        after = held["requirements"][str(r)]["after"] if held else None
+        met = after["fraction"] >= o["require_quantile"] if held else res.val_constraints[j] <= 0
+        requirements.append(dict(requirement=str(r), quantile=o["require_quantile"], met=bool(met),
+                                 validation_c=res.val_constraints[j],
+                                 held_out_fraction=after["fraction"] if held else None,
+                                 held_out_value=after["quantile_value"] if held else None))
     report = dict(format="jaxslider.tune-report/1", preset=preset, seed=o["seed"], test_seed=test_seed,
                   options={k: (list(v) if isinstance(v, tuple) else v) for k, v in o.items()}, risk=str(risk),
                   devices=n_dev, frozen=list(freeze),
@@ -267,9 +267,9 @@ def format_report(rep: TuneReport) -> str:
                          f"{h['n_diverged']:>6d}/{held['count']}")
     for q in r["requirements"]:
         met = "met" if q["met"] else "NOT met"
-        frac = q["held_out_fraction"]
-        lines.append(f"requirement {q['requirement']} on {q['quantile']:.3g} of plants: {met} (held out: "
-                     f"{frac:.3f} of realizations meet it, their {100 * q['quantile']:g}th percentile {q['held_out_value']:.3g}; "
+        where = (f"held out: {q['held_out_fraction']:.3f} of realizations meet it, their {100 * q['quantile']:g}th "
+                 f"percentile {q['held_out_value']:.3g}" if q["held_out_fraction"] is not None else "no held-out set")
+        lines.append(f"requirement {q['requirement']} on {q['quantile']:.3g} of plants: {met} ({where}; "
                      f"validation c = {q['validation_c']:+.3g})")
     lines.append(f"(tuning {r['tuning']['seconds']:.0f} s, evaluation {r['evaluation_seconds']:.0f} s; RMS of y - r "
                  f"after one period as in jaxslider robustness; requirements after {r['options']['settle']:g} s)")

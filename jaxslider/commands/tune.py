@@ -2,7 +2,7 @@
 
     jaxslider tune --out gains.json                                  # realistic preset, default budget
     jaxslider tune --risk cvar:0.9 --out g.json --plot history.png   # the tail, not the mean
-    jaxslider tune --require max_error<=80e-9 --require max_voltage<=10 --out g.json
+    jaxslider tune --require 'max_error<=80e-9' --require 'max_voltage<=10' --out g.json   # quote: < is the shell's
     jaxslider tune --resume gains.json.ckpt --out gains.json         # continue an interrupted run
 
 Training and validation realizations are drawn from the preset's uncertainty spec (or --spec), the
@@ -136,9 +136,11 @@ def run(args) -> int:
     unmet = [q for q in rep.report["requirements"] if not q["met"]]
     if unmet:
         q = unmet[0]
-        print(f"jaxslider tune: requirement {q['requirement']} not met: {q['held_out_fraction']:.3f} of the held-out "
-              f"realizations meet it (asked: {q['quantile']:g}); the best value at that quantile is "
-              f"{q['held_out_value']:.3g}; the best gains found were written", flush=True)
+        where = (f"{q['held_out_fraction']:.3f} of the held-out realizations meet it (asked: {q['quantile']:g}); the "
+                 f"best value at that quantile is {q['held_out_value']:.3g}" if q["held_out_fraction"] is not None
+                 else f"on validation c = {q['validation_c']:+.3g} (> 0)")
+        print(f"jaxslider tune: requirement {q['requirement']} not met: {where}; the best gains found were written",
+              flush=True)
         return EXIT_INFEASIBLE
     return 0
 
