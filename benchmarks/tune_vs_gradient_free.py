@@ -1,0 +1,658 @@
+"""Evidence that gradients pay (issue 12): the gradient tuner against gradient-free optimisers at
+the same wall-clock budget, on the same loss and realizations, held-out results side by side.
+
+    python benchmarks/tune_vs_gradient_free.py                         # the full comparison (minutes)
+    python benchmarks/tune_vs_gradient_free.py --quick                 # smoke run (tiny problem, 5 s budget)
+    python benchmarks/tune_vs_gradient_free.py --budget 120 --tuners gradient,cma --json out.json
+    pip install -e '.[bench]'                                          # cma and optuna
+
+The problem is the one `jaxslider tune` solves with its defaults (`tuning.tune`, preset realistic,
+its default uncertainty spec): the same 8 training realizations (`realization_set(spec, plant,
+seed, 8, TRAIN)`, quantiser replaced by its additive-noise model, `smooth_quantiser`), horizon
+0.5 s, `Objective(settle=0.05, w_chatter=0.1)`, risk mean, the same free gains
+(`tuning.job.default_frozen`) and bounds (`default_bounds`) in the same unconstrained coordinates z
+(`autotune.make_transforms`), the start at the preset's gains (Table 1).
+
+Tuners:
+    gradient  `tuning.tune(...)` with its defaults (Adam, 150 iterations, patience 40), no held-out
+              evaluation of its own (test_realizations=0)
+    cma       `cma.CMAEvolutionStrategy(z0, 0.3, {'seed': seed + 1, 'verbose': -9})`, default
+              population (4 + 3 ln 16 = 12), ask/tell; if it stops before the budget it restarts
+              from its best point with twice the population (IPOP) -- cma's seed 0 means "the clock",
+              hence seed + 1
+    optuna    optuna's TPE sampler (multivariate, seed), over the box z0 +- 3 per gain, Table 1
+              enqueued as the first trial, ask/tell in batches that fill one group of devices x
+              chunk elements (constant liar inside a batch)
+Both gradient-free tuners minimise the mean training loss over z, forward only, evaluating their
+candidates as one batch of (candidate x realization) elements with per-element gains, sharded over
+every device by `tuning.parallel.element_map` as autotune's validation is (so they use every core,
+as the gradient tuner does). A diverged realization counts with the objective's penalty loss.
+
+Equal budget. `--budget auto` (default) runs the gradient tuner first and gives every other tuner
+T = its tuning seconds (the report's `tuning.seconds`: the tuning loop, from after the realizations
+are drawn to the selected gains, compilation and validation included). Every tuner runs in a fresh
+Python process (nothing compiled by one is reused by another) and its clock starts at the same
+point: compilation counts for everyone. A gradient-free tuner does not start a generation (or
+batch) that it does not expect to finish, with the validation it may need, inside T, so it ends at
+or just under T; the gradient tuner checks its budget after each iteration (it stops at its
+iterations or patience under `auto`). `--budget S` gives S to all (the gradient tuner as
+`tune(budget=S)`).
+
+Selection, the same rule for all: the candidate with the best risk on the same 8 validation
+realizations (VALIDATION stream, the full 2 s run, true quantiser), as `tune` selects. The gradient
+tuner validates the gains of every iteration; a gradient-free tuner validates its best-so-far
+candidate (lowest training loss) whenever it has changed, at most once per 12 candidates (CMA-ES:
+once per generation), and the start (Table 1) first, as the gradient tuner's iteration 0 does --
+inside its budget.
+
+Loss evaluations are counted in forward-equivalents: one = the training loss of one candidate
+(8 realizations, 0.5 s, forward). The gradient worker measures, after its run and outside the
+budget, what one gradient (its jacobian pass, rollout checkpoint block 100) and one validation
+(8 realizations, 2 s) cost in those units, and every tuner's count uses those ratios.
+
+Held out: Table 1 and every tuner's selected gains on `--held-out` realizations of the default spec
+for `--test-seed` (`jaxslider.robustness.run_study`, full run), i.e. the numbers of
+``jaxslider robustness --seed TEST_SEED --realizations N --gains G``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+TUNERS = ("gradient", "cma", "optuna")
+PRESET = "realistic"
+# the problem of `jaxslider tune`'s defaults (tuning.job.DEFAULTS: 8 realizations, 0.5 s, settle 0.05 s,
+# chatter weight 0.1, risk mean); --quick: a smoke run that finishes in seconds
+FULL = dict(duration=None, horizon=None, realizations=None, settle=None, chatter_weight=None, budget="auto",
+            held_out=256)
+QUICK = dict(duration=0.05, horizon=0.02, realizations=2, settle=0.005, chatter_weight=0.1, budget=5.0,
+             held_out=8)
+CMA_SIGMA0 = 0.3
+OPTUNA_BOX = 3.0  # half-width of optuna's search box around z0, per unconstrained coordinate
+VALIDATE_EVERY = 12  # candidates between validations of a gradient-free tuner's best-so-far (CMA's popsize at d = 16)
+
+
+def tune_defaults() -> dict:
+    from tuning.job import DEFAULTS
+    return DEFAULTS
+
+
+def smoothed(real):
+    """The training realizations as the gradient tuner's gradient passes see them (its default
+    quantiser treatment: the additive-noise model, `smooth_quantiser`)."""
+    from tuning.objective import smooth_quantiser
+    from tuning.realizations import Realizations
+    if tune_defaults().get("grad_quantizer", "noise") != "noise":
+        return real
+    return Realizations(smooth_quantiser(real.plants), real.keys)
+
+
+def log(*a):
+    print(*a, file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# The problem (the same in every process)
+
+
+def problem(s: dict):
+    """Everything the tuners share, from the settings dict `s` (JSON-able): JAX starts here."""
+    import dataclasses
+
+    from tuning import parallel
+    parallel.request_cpu_devices(s["devices"])
+    from jaxslider import uncertainty
+    from jaxslider.gains import GAIN_SPECS
+    from tuning.autotune import make_transforms, to_unconstrained
+    from tuning.job import default_bounds, default_frozen, setup
+    from tuning.objective import Objective
+    from tuning.realizations import TRAIN, VALIDATION, max_delay, realization_set
+
+    gains0, plant, cfg = setup(PRESET, seed=s["seed"], duration=s["duration"])
+    spec = uncertainty.default_spec(PRESET)
+    obj = Objective(settle=s["settle"], w_chatter=s["chatter_weight"])
+    train = realization_set(spec, plant, s["seed"], s["realizations"], TRAIN)
+    val = realization_set(spec, plant, s["seed"], s["realizations"], VALIDATION)
+    freeze = default_frozen(cfg)
+    bounds = default_bounds(cfg)
+    transforms, start = make_transforms(gains0, GAIN_SPECS, bounds, freeze)
+    z0 = to_unconstrained(start, transforms)
+    delay = max(max_delay(train), max_delay(val))  # as autotune widens its configs
+    widen = lambda c: c if c.max_delay >= delay else dataclasses.replace(c, max_delay=delay)
+    return dict(gains0=gains0, plant=plant, cfg=cfg, spec=spec, obj=obj, train=train, val=val, freeze=freeze,
+                bounds=bounds, transforms=transforms, start=start, z0=z0, free=tuple(transforms),
+                cfg_train=widen(dataclasses.replace(cfg, duration=s["horizon"])), cfg_val=widen(cfg),
+                n_dev=parallel.n_devices(s["devices"]))
+
+
+def terms_map(config, obj, mesh, chunk):
+    """ElementMap of realization_terms per (gains, plant, key) element: autotune's own (cached per setting,
+    so in one process the tuners share compilations), or an equal one if autotune no longer has it."""
+    from tuning import autotune, parallel
+    if hasattr(autotune, "_terms_map"):
+        return autotune._terms_map(config, obj, mesh, chunk)
+    from tuning.objective import realization_terms
+    return parallel.element_map(lambda g, p, k: realization_terms(g, p, k, config, obj), mesh, chunk)
+
+
+def jacobian_map(config, obj, mesh, chunk):
+    """The gradient tuner's own jacobian ElementMap (tune: no requirement rows, its block)."""
+    from tuning import autotune, parallel
+    if hasattr(autotune, "_jacobian_map"):
+        return autotune._jacobian_map(config, obj, (), tune_defaults()["block"], mesh, chunk)
+    from tuning.objective import realization_jacobian
+    block = tune_defaults()["block"]
+    return parallel.element_map(lambda g, p, k: realization_jacobian(g, p, k, config, obj, (), block), mesh, chunk)
+
+
+class BatchLoss:
+    """Mean loss of candidate z vectors over a set of realizations, as one sharded batch of
+    (candidate x realization) elements with per-element gains (tuning.parallel.element_map)."""
+
+    def __init__(self, P: dict, real, config):
+        import jax
+        import numpy as np
+
+        from tuning import parallel
+        from tuning.risk import parse_risk
+        self.P, self.np = P, np
+        self.mesh = parallel.make_mesh(P["n_dev"])
+        self.chunk = parallel.DEFAULT_CHUNK
+        self.map = terms_map(config, P["obj"], self.mesh, self.chunk)
+        self.plants = jax.tree.map(np.asarray, real.plants)
+        self.keys = np.asarray(real.keys)
+        self.B = int(self.keys.shape[0])
+        self.risk = parse_risk("mean")
+
+    def gains(self, Z):
+        """Gains pytree with (n,) numpy leaves for the (n, d) z rows (frozen gains at their start)."""
+        import jax.numpy as jnp
+
+        from tuning.autotune import from_unconstrained
+        np, P = self.np, self.P
+        Z = np.asarray(Z, np.float64).reshape(-1, len(P["free"]))
+        cols = {n: Z[:, i] for i, n in enumerate(P["free"])}
+        z = type(P["z0"])(**{n: jnp.asarray(cols[n]) if n in cols else jnp.full(len(Z), float(v))
+                             for n, v in P["z0"]._asdict().items()})
+        g = from_unconstrained(z, P["transforms"])
+        return type(g)(**{k: np.asarray(v, np.float64) for k, v in g._asdict().items()})
+
+    def __call__(self, Z):
+        """(risk (n,), diverged realizations (n,)) of the candidates."""
+        import jax
+        import jax.numpy as jnp
+
+        from tuning import parallel
+        from tuning.risk import risk_value
+        np = self.np
+        g = self.gains(Z)
+        n, B = int(np.shape(g.p1)[0]), self.B
+        E = n * B
+        idx = parallel.pad_index(E, parallel.padded(E, self.mesh, self.chunk))
+        cand, per = np.repeat(np.arange(n), B)[idx], np.tile(np.arange(B), n)[idx]
+        terms = self.map(jax.tree.map(lambda a: a[cand], g), jax.tree.map(lambda a: a[per], self.plants),
+                         self.keys[per])
+        loss = np.asarray(terms.loss)[:E].reshape(n, B)
+        div = np.asarray(terms.diverged)[:E].reshape(n, B).sum(axis=1)
+        return np.asarray(risk_value(jnp.asarray(loss), self.risk), np.float64), div
+
+
+def z_vector(P) -> list:
+    return [float(getattr(P["z0"], n)) for n in P["free"]]
+
+
+def floats(gains) -> dict:
+    return {k: float(v) for k, v in gains._asdict().items()}
+
+
+# ---------------------------------------------------------------------------------------------
+# Tuners (each in its own process by default)
+
+
+def run_gradient(s: dict, budget) -> dict:
+    """`tuning.tune` with its defaults on this problem; then (outside the budget) what a gradient and
+    a validation cost in forward-equivalents."""
+    P = problem(s)
+    from tuning import tune
+    res = tune(PRESET, setup_done=(P["gains0"], P["plant"], P["cfg"]), seed=s["seed"], realizations=s["realizations"],
+               horizon=s["horizon"], settle=s["settle"], chatter_weight=s["chatter_weight"], test_realizations=0,
+               devices=s["devices"], budget=None if budget is None else float(budget), progress=False, log=log)
+    h, rep = res.result.history, res.report
+    n_it = int(len(h.iteration))
+    n_val = int((~_isnan(h.val_loss)).sum())
+    cost = measure_costs(P) if s.get("measure_costs", True) else dict(gradient=math.nan, validation=math.nan)
+    return dict(tuner="gradient", seconds=rep["tuning"]["seconds"], stopped=res.result.stopped,
+                gains=floats(res.gains), train_start=float(h.train_loss[0]), train_best=float(min(h.train_loss)),
+                val_best=float(res.result.best_val_loss), val_diverged=rep["tuning"]["validation_diverged"],
+                steps=n_it, step_unit="iterations", gradients=n_it, forward_evals=0, validations=n_val,
+                best_step=int(res.result.best_iteration), cost=cost,
+                history=dict(elapsed=h.elapsed.tolist(), train=h.train_loss.tolist(), val=h.val_loss.tolist()))
+
+
+def _isnan(a):
+    import numpy as np
+    return np.isnan(np.asarray(a, np.float64))
+
+
+def measure_costs(P, repeat: int = 5) -> dict:
+    """Seconds of one training forward (1 candidate x B realizations, horizon), one gradient (tune's
+    jacobian pass, smoothed quantiser, block 100) and one validation (B realizations, full run),
+    each the best of `repeat` after a compile, and the latter two in forward-equivalents."""
+    import jax
+    import numpy as np
+
+    from tuning import parallel
+    train = smoothed(P["train"])
+    fwd, val = BatchLoss(P, train, P["cfg_train"]), BatchLoss(P, P["val"], P["cfg_val"])
+    jac = jacobian_map(P["cfg_train"], P["obj"], fwd.mesh, fwd.chunk)  # tune's compiled program: no new compile
+    B = fwd.B
+    idx = parallel.pad_index(B, parallel.padded(B, fwd.mesh, fwd.chunk))
+    g = jax.tree.map(lambda a: np.repeat(a, len(idx)), fwd.gains([z_vector(P)]))
+    z = [z_vector(P)]
+
+    def best(f):
+        f()
+        t = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            f()
+            t.append(time.perf_counter() - t0)
+        return min(t)
+
+    t_f = best(lambda: fwd(z))
+    t_g = best(lambda: jac(g, jax.tree.map(lambda a: a[idx], fwd.plants), fwd.keys[idx]))
+    t_v = best(lambda: val(z))
+    return dict(forward_s=t_f, gradient_s=t_g, validation_s=t_v, gradient=t_g / t_f, validation=t_v / t_f)
+
+
+class _Search:
+    """ask() -> list of z rows; tell(rows, losses)."""
+
+
+class CMASearch(_Search):
+    def __init__(self, z0, seed):
+        import cma
+        self.cma, self.seed, self.popsize, self.restarts = cma, seed, None, 0
+        self.es = cma.CMAEvolutionStrategy(z0, CMA_SIGMA0, {"seed": seed + 1, "verbose": -9})
+        self.popsize = self.es.popsize
+        self.best = (math.inf, list(z0))
+
+    def ask(self):
+        if self.es.stop():  # IPOP restart from the best point: the budget is not left unused
+            self.restarts += 1
+            self.popsize *= 2
+            self.es = self.cma.CMAEvolutionStrategy(self.best[1], CMA_SIGMA0, {
+                "seed": self.seed + 1 + self.restarts, "verbose": -9, "popsize": self.popsize})
+        self.rows = self.es.ask()
+        return [list(map(float, r)) for r in self.rows]
+
+    def tell(self, rows, losses):
+        self.es.tell(self.rows, [float(v) for v in losses])
+        for r, v in zip(rows, losses):
+            if v < self.best[0]:
+                self.best = (float(v), r)
+
+
+class OptunaSearch(_Search):
+    def __init__(self, z0, seed, names, batch):
+        import warnings
+
+        import optuna
+        optuna.logging.set_verbosity(optuna.logging.WARNING)
+        warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+        self.names, self.batch = names, batch
+        self.dist = {n: optuna.distributions.FloatDistribution(v - OPTUNA_BOX, v + OPTUNA_BOX)
+                     for n, v in zip(names, z0)}
+        sampler = optuna.samplers.TPESampler(seed=seed, multivariate=True, constant_liar=batch > 1)
+        self.study = optuna.create_study(direction="minimize", sampler=sampler)
+        self.study.enqueue_trial(dict(zip(names, z0)))
+
+    def ask(self):
+        self.trials = [self.study.ask(self.dist) for _ in range(self.batch)]
+        return [[float(t.params[n]) for n in self.names] for t in self.trials]
+
+    def tell(self, rows, losses):
+        for t, v in zip(self.trials, losses):
+            self.study.tell(t, float(v))
+
+
+def run_gradient_free(name: str, s: dict, budget: float) -> dict:
+    """Minimise the mean training loss over z with `name`'s optimiser for `budget` seconds; select on
+    validation (module docstring)."""
+    import numpy as np
+    P = problem(s)
+    t0 = time.perf_counter()  # as tune's clock: realizations drawn, everything after counts
+    elapsed = lambda: time.perf_counter() - t0
+    train = smoothed(P["train"])
+    fwd, val = BatchLoss(P, train, P["cfg_train"]), BatchLoss(P, P["val"], P["cfg_val"])
+    z0 = z_vector(P)
+    if name == "cma":
+        search = CMASearch(z0, s["seed"])
+    else:  # candidates per batch: enough to fill one group of devices x chunk elements
+        search = OptunaSearch(z0, s["seed"], list(P["free"]), max(1, -(-fwd.mesh.devices.size * fwd.chunk // fwd.B)))
+    st = dict(evals=0, validations=0, steps=0, best_train=math.inf, best_row=None, validated=True, since=0,
+              best_val=math.inf, val_row=z0, val_div=None, val_step=-1)
+    hist = dict(elapsed=[], evals=[], train=[], val=[])
+    t_val = [0.0]
+
+    def validate(step):
+        t1 = time.perf_counter()
+        v, d = val([st["best_row"]])
+        t_val[0] = time.perf_counter() - t1
+        st["validations"] += 1
+        st["validated"], st["since"] = True, 0
+        if math.isfinite(v[0]) and v[0] < st["best_val"]:
+            st.update(best_val=float(v[0]), val_row=st["best_row"], val_div=int(d[0]), val_step=step)
+
+    def record():
+        hist["elapsed"].append(elapsed())
+        hist["evals"].append(st["evals"])
+        hist["train"].append(st["best_train"])
+        hist["val"].append(st["best_val"])
+
+    # step 0: the start, on training and validation (as the gradient tuner's iteration 0)
+    L, _ = fwd([z0])
+    st.update(evals=1, best_train=float(L[0]), best_row=z0, train_start=float(L[0]))
+    validate(0)
+    record()
+    t_step = 0.0
+    stopped = "budget"
+    # a step starts only if it and one validation (its new best, or the last one's) should end inside the
+    # budget; the first always runs, as the gradient tuner checks its budget after an iteration
+    while st["steps"] == 0 or elapsed() + t_step + t_val[0] <= budget:
+        t1 = time.perf_counter()
+        rows = search.ask()
+        L, _ = fwd(rows)
+        search.tell(rows, L)
+        t_step = time.perf_counter() - t1
+        st["evals"] += len(rows)
+        st["steps"] += 1
+        st["since"] += len(rows)
+        i = int(np.argmin(L))
+        if L[i] < st["best_train"]:
+            st.update(best_train=float(L[i]), best_row=rows[i], validated=False)
+        if not st["validated"] and st["since"] >= VALIDATE_EVERY:
+            validate(st["steps"])
+        record()
+    if not st["validated"]:  # the last best-so-far, inside the reserve kept for it
+        validate(st["steps"])
+        record()
+    seconds = elapsed()
+    gains = val.gains([st["val_row"]])
+    return dict(tuner=name, seconds=seconds, stopped=stopped, gains={k: float(v[0]) for k, v in gains._asdict().items()},
+                train_start=st["train_start"], train_best=st["best_train"], val_best=st["best_val"],
+                val_diverged=st["val_div"], steps=st["steps"], step_unit="generations" if name == "cma" else "batches",
+                gradients=0, forward_evals=st["evals"], validations=st["validations"], best_step=st["val_step"],
+                popsize=getattr(search, "popsize", None), batch=getattr(search, "batch", None),
+                restarts=getattr(search, "restarts", None), history=hist)
+
+
+def run_tuner(name: str, s: dict, budget) -> dict:
+    if name == "gradient":
+        return run_gradient(s, budget)
+    return run_gradient_free(name, s, float(budget))
+
+
+def worker_main(path: str) -> int:
+    with open(path) as f:
+        job = json.load(f)
+    out = run_tuner(job["tuner"], job["settings"], job["budget"])
+    with open(job["out"], "w") as f:
+        json.dump(out, f)
+    return 0
+
+
+def spawn(name: str, s: dict, budget, tmp: str) -> dict:
+    """Run one tuner in a fresh Python process (nothing compiled is shared) and return its result."""
+    job = os.path.join(tmp, f"{name}.job.json")
+    out = os.path.join(tmp, f"{name}.out.json")
+    with open(job, "w") as f:
+        json.dump(dict(tuner=name, settings=s, budget=budget, out=out), f)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH")) if p)}
+    p = subprocess.run([sys.executable, os.path.abspath(__file__), "--worker", job], env=env, cwd=ROOT)
+    if p.returncode != 0:
+        raise RuntimeError(f"tuner {name}: worker exited with {p.returncode}")
+    with open(out) as f:
+        return json.load(f)
+
+
+# ---------------------------------------------------------------------------------------------
+# Held out and the table
+
+
+def held_out(s: dict, results: dict) -> dict:
+    import jax.numpy as jnp
+
+    from jaxslider import robustness
+    P = problem(s)
+    G = type(P["gains0"])
+    confs = [robustness.Configuration("table1", "Table 1", P["gains0"], P["cfg"])]
+    for name, r in results.items():
+        confs.append(robustness.Configuration(name, name, G(**{k: jnp.asarray(v, jnp.float64) for k, v in r["gains"].items()}),
+                                              P["cfg"]))
+    t0 = time.perf_counter()
+    study, _ = robustness.run_study(confs, P["plant"], P["spec"], s["held_out"], s["test_seed"], n_devices=P["n_dev"])
+    out = {}
+    for name, c in study["configurations"].items():
+        out[name] = {k: c[k] for k in ("tracking_rms", "max_abs_error", "max_abs_voltage", "saturated_fraction",
+                                       "diverged_fraction", "n_diverged")}
+        out[name]["n_saturated"] = int(round(c["saturated_fraction"] * s["held_out"]))
+    return dict(count=s["held_out"], seed=s["test_seed"], duration_s=P["cfg"].duration, seconds=time.perf_counter() - t0,
+                configurations=out)
+
+
+def fwd_equivalents(r: dict, cost: dict) -> float:
+    return r["forward_evals"] + r["gradients"] * cost.get("gradient", math.nan) + r["validations"] * cost.get(
+        "validation", math.nan)
+
+
+def table(results: dict, held: dict, cost: dict) -> list[str]:
+    nm = lambda v: "-" if v is None else f"{v * 1e9:.1f}"
+    lines = ["| tuner | wall s | loss evaluations | fwd-eq total | training loss start → best | validation best | "
+             "held-out RMS mean / p95 / p99 / max [nm] | saturated / diverged |",
+             "|---|---|---|---|---|---|---|---|"]
+    n = held["count"]
+    rows = [("Table 1", None, "table1")] + [(k, r, k) for k, r in results.items()]
+    for label, r, key in rows:
+        h = held["configurations"][key]
+        t = h["tracking_rms"]
+        stats = f"{nm(t['mean'])} / {nm(t['p95'])} / {nm(t['p99'])} / {nm(t['max'])}"
+        sd = f"{h['n_saturated']} / {h['n_diverged']} of {n}"
+        if r is None:
+            lines.append(f"| {label} | - | - | - | - | - | {stats} | {sd} |")
+            continue
+        if r["gradients"]:
+            evals = (f"{_n(r['gradients'], 'gradient')} (× {cost.get('gradient', math.nan):.2f} fwd-eq) "
+                     f"+ {_n(r['validations'], 'validation')}")
+        else:
+            evals = f"{r['forward_evals']} forward + {_n(r['validations'], 'validation')}"
+        lines.append(f"| {label} | {r['seconds']:.1f} | {evals} | {fwd_equivalents(r, cost):.0f} | "
+                     f"{r['train_start']:.4g} → {r['train_best']:.4g} ({r['train_start'] / r['train_best']:.1f}×) | "
+                     f"{r['val_best']:.4g} | {stats} | {sd} |")
+    return lines
+
+
+def _n(k: int, word: str) -> str:
+    return f"{k} {word}{'' if k == 1 else 's'}"
+
+
+def ratios(held: dict, results: dict) -> dict:
+    out = {}
+    if "gradient" not in results:
+        return out
+    g = held["configurations"]["gradient"]["tracking_rms"]
+    for k in results:
+        if k == "gradient":
+            continue
+        o = held["configurations"][k]["tracking_rms"]
+        out[k] = {q: (g[q] / o[q] if g[q] is not None and o[q] else None) for q in ("mean", "p95", "p99", "max")}
+    return out
+
+
+def machine() -> dict:
+    import jax
+
+    from jaxslider.robustness import cpu_cores
+    d = dict(nproc=cpu_cores(), cpu_count=os.cpu_count(), platform=platform.platform(), python=platform.python_version(),
+             jax=jax.__version__, devices=[str(x) for x in jax.devices()])
+    for mod in ("cma", "optuna"):
+        try:
+            d[mod] = __import__(mod).__version__
+        except ImportError:
+            d[mod] = None
+    try:
+        d["git"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                                  timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        d["git"] = None
+    return d
+
+
+# ---------------------------------------------------------------------------------------------
+# Main
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--budget", default=None, help="seconds per tuner, or 'auto': the gradient tuner's own time (default)")
+    p.add_argument("--held-out", type=int, default=None, metavar="N", help="held-out realizations (default 256)")
+    p.add_argument("--seed", type=int, default=0, help="training / validation seed and optimisers' seeds (default 0)")
+    p.add_argument("--test-seed", type=int, default=1000, help="held-out seed, as robustness --seed (default 1000)")
+    p.add_argument("--tuners", default=",".join(TUNERS), help=f"comma-separated subset of {','.join(TUNERS)}")
+    p.add_argument("--devices", default="auto", help="devices per tuner: 'auto' (one CPU device per core) or N")
+    p.add_argument("--json", metavar="FILE", help="write settings, machine, every tuner's run and the held-out study")
+    p.add_argument("--quick", action="store_true", help="smoke run: 0.05 s runs, 0.02 s horizon, 2 realizations, "
+                                                         "5 s budget, 8 held out")
+    p.add_argument("--in-process", action="store_true",
+                   help="run the tuners in this process (debugging: later tuners reuse earlier compilations)")
+    p.add_argument("--worker", metavar="JOB.json", help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    if a.worker:
+        return a
+    base = QUICK if a.quick else FULL
+    tuners = [t.strip() for t in a.tuners.split(",") if t.strip()]
+    bad = [t for t in tuners if t not in TUNERS]
+    if bad or not tuners or len(set(tuners)) != len(tuners):
+        p.error(f"--tuners: '{a.tuners}' must be a comma-separated subset of {','.join(TUNERS)}")
+    budget = base["budget"] if a.budget is None else a.budget
+    if budget != "auto":
+        try:
+            budget = float(budget)
+        except ValueError:
+            budget = math.nan
+        if not (math.isfinite(budget) and budget > 0):
+            p.error(f"--budget: '{a.budget}' must be 'auto' or seconds > 0")
+    elif "gradient" not in tuners:
+        p.error("--budget auto takes the gradient tuner's time: include gradient in --tuners or give seconds")
+    if tuners[0] != "gradient" and "gradient" in tuners:
+        tuners.remove("gradient")
+        tuners.insert(0, "gradient")
+    held = base["held_out"] if a.held_out is None else a.held_out
+    if held < 1:
+        p.error("--held-out must be >= 1")
+    if a.devices != "auto" and not (a.devices.isdigit() and int(a.devices) >= 1):
+        p.error("--devices must be 'auto' or an integer >= 1")
+    for t in tuners:
+        if t != "gradient":
+            try:
+                __import__("cma" if t == "cma" else "optuna")
+            except ImportError:
+                p.error(f"tuner {t} needs the '{'cma' if t == 'cma' else 'optuna'}' package: pip install -e '.[bench]'")
+    a.tuner_list, a.budget_value = tuners, budget
+    d = tune_defaults()
+    pick = lambda k: d[k] if base[k] is None else base[k]
+    a.settings = dict(duration=base["duration"], horizon=pick("horizon"), realizations=pick("realizations"),
+                      settle=pick("settle"), chatter_weight=pick("chatter_weight"), seed=a.seed,
+                      test_seed=a.test_seed, held_out=held, devices=a.devices, quick=a.quick)
+    return a
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    a = parse_args(argv)
+    if a.worker:
+        return worker_main(a.worker)
+    s = a.settings
+    from tuning import parallel
+    parallel.request_cpu_devices(s["devices"])  # before JAX starts in this process (held-out study)
+    mach = machine()
+    cmd = " ".join(shlex.quote(x) for x in [sys.executable, os.path.relpath(os.path.abspath(__file__), os.getcwd())] + argv)
+    print(f"command: {cmd}")
+    print(f"machine: nproc {mach['nproc']} (os.cpu_count {mach['cpu_count']}), {len(mach['devices'])} JAX device(s), "
+          f"jax {mach['jax']}, cma {mach['cma']}, optuna {mach['optuna']}, python {mach['python']}, "
+          f"{mach['platform']}, git {mach['git']}")
+    print(f"problem: preset {PRESET}, its default spec; {s['realizations']} training + {s['realizations']} validation "
+          f"realizations (seed {s['seed']}), horizon {s['horizon']:g} s, validation on the full run, settle "
+          f"{s['settle']:g} s, chatter weight {s['chatter_weight']:g}, risk mean" + (" [--quick]" if s["quick"] else ""))
+    d = tune_defaults()
+    print("gradient tuner: tuning.tune defaults (" + ", ".join(f"{k} {d[k]}" for k in (
+        "iterations", "lr", "patience", "restarts", "final_iterations", "risk", "grad_quantizer") if k in d) + ")")
+    if str(d.get("risk", "mean")) != "mean" or d.get("require") or d.get("final_iterations"):
+        print("WARNING: tune's defaults are no longer one stage, risk mean, no requirements: the gradient-free "
+              "tuners still solve that problem")
+    sys.stdout.flush()
+
+    results, budget = {}, a.budget_value
+    cost = {}
+    with tempfile.TemporaryDirectory(prefix="tune_vs_gf_") as tmp:
+        for name in a.tuner_list:
+            b = results["gradient"]["seconds"] if budget == "auto" and name != "gradient" else (
+                None if budget == "auto" else budget)
+            log(f"== {name}: budget {'its own (auto)' if b is None else f'{b:.1f} s'}")
+            try:
+                r = run_tuner(name, s, b) if a.in_process else spawn(name, s, b, tmp)
+            except RuntimeError as e:
+                log(f"error: {e}")
+                return 1
+            r["budget"] = b
+            results[name] = r
+            if name == "gradient":
+                cost = r["cost"]
+            log(f"   {name}: {r['seconds']:.1f} s, training {r['train_start']:.4g} -> {r['train_best']:.4g}, "
+                f"validation {r['val_best']:.4g}")
+    T = results["gradient"]["seconds"] if budget == "auto" else budget
+    log(f"== held out: {s['held_out']} realizations, seed {s['test_seed']}")
+    held = held_out(s, results)
+    rat = ratios(held, results)
+
+    print(f"\nbudget: {T:.1f} s per tuner ({'the gradient tuner’s own tuning time' if a.budget_value == 'auto' else '--budget'}; "
+          f"wall clock from after the realizations are drawn, compilation and validation included, each tuner in a "
+          f"fresh process{'' if not a.in_process else ' -- NOT here: --in-process'})")
+    if cost:
+        print(f"cost in forward-equivalents (1 = training loss of one candidate, {cost.get('forward_s', math.nan):.3g} s): "
+              f"a gradient {cost.get('gradient', math.nan):.2f}, a validation {cost.get('validation', math.nan):.2f} "
+              f"(measured after the gradient run, best of 5)")
+    print(f"held out: {held['count']} realizations of the {PRESET} default spec, seed {held['seed']}, "
+          f"{held['duration_s']:g} s (= jaxslider robustness --seed {held['seed']} --realizations {held['count']})\n")
+    for line in table(results, held, cost):
+        print(line)
+    for k, r in rat.items():
+        fmt = lambda v: "-" if v is None else f"{v:.2f}"
+        print(f"\ngradient / {k}: mean {fmt(r['mean'])}, p95 {fmt(r['p95'])} (issue 12 goal: both <= 0.67), "
+              f"p99 {fmt(r['p99'])}, max {fmt(r['max'])}")
+    if a.json:
+        from jaxslider.atomic import atomic_write
+        doc = dict(format="jaxslider.bench-tuners/1", command=cmd, argv=argv, machine=mach, settings=s,
+                   budget_s=T, budget_mode="auto" if a.budget_value == "auto" else "given", cost=cost,
+                   tuners=results, held_out=held, ratios=rat,
+                   constants=dict(cma_sigma0=CMA_SIGMA0, optuna_box=OPTUNA_BOX, validate_every=VALIDATE_EVERY,
+                                  tune_defaults={k: (list(v) if isinstance(v, tuple) else v)
+                                                 for k, v in tune_defaults().items()}))
+        atomic_write(a.json, lambda f: json.dump(doc, f, indent=1))
+        print(f"\nwrote {a.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, ROOT)
+    sys.exit(main())
