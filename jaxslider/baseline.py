@@ -100,10 +100,11 @@ PID_DEFAULT_GAINS = pid_gains_from_poles(PID_DESIGN_POLES)
 
 # Tuned on the SMC's objective with the SMC's tuner: tuning.autotune(PID_DEFAULT_GAINS, plant, cfg,
 # specs=PID_SPECS, freeze=("omega_f",), iterations=300) with the realistic preset, cfg = its SimConfig
-# with law='pid', duration=0.5 s, and every other argument at its default (Objective(), 8 + 8
-# realizations of tuning.sampling, seed 0, Adam 0.03). Validation loss 2.61 -> 0.0127 (PID_DEFAULT_GAINS
-# saturate the driver on some draws; loss unit: 1 um of RMS error); best at the last iteration, so
-# not fully converged.
+# with law='pid', duration=0.5 s, and every other argument at its default then (Objective(), 8 + 8
+# realizations of the old tuning.sampling, +-5 % on 10 parameters, seed 0, Adam 0.03). Validation loss
+# 2.61 -> 0.0127 (PID_DEFAULT_GAINS saturate the driver on some draws; loss unit: 1 um of RMS error);
+# best at the last iteration, so not fully converged. tuning.sampling has since been replaced by
+# tuning/realizations.py (realizations of the uncertainty spec), so this call no longer reproduces them.
 PID_TUNED_GAINS = make_pid_gains(kp=3981895.0428704293, ki=1976453910.5066428, kd=1569.2840827281075)
 
 
