@@ -205,6 +205,7 @@ class History(NamedTuple):
     train_loss_all: np.ndarray  # (K, R)
     val_loss_all: np.ndarray  # (K, R)
     val_constraints: np.ndarray  # (K, m) requirement values c = Q_q(g)/bound - 1 on validation (NaN: not validated)
+    accepted: np.ndarray  # (K,) bool: the iterate was kept (False: rejected, see step rejection)
 
 
 class TuneResult(NamedTuple):
@@ -230,7 +231,8 @@ def _history_arrays(h: dict, r: int, m: int) -> History:
                    train_diverged=col("train_diverged", np.int64), val_diverged=col("val_diverged", np.int64),
                    elapsed=np.asarray(h["elapsed"], np.float64),
                    gains={k: np.asarray([row[r] for row in v], np.float64) for k, v in h["gains"].items()},
-                   train_loss_all=all_("train_loss"), val_loss_all=all_("val_loss"), val_constraints=cons)
+                   train_loss_all=all_("train_loss"), val_loss_all=all_("val_loss"), val_constraints=cons,
+                   accepted=col("accepted", bool))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -497,14 +499,16 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         if state["stopped"] in ("iterations", "budget"):  # a finished run may be given more iterations or time
             state["stopped"] = ""  # (the default learning-rate schedule then follows the new total)
 
+    main_process = jax.process_index() == 0  # multi-host: one process writes and reports
+
     def save():
-        if path:
+        if path and main_process:
             os.makedirs(checkpoint_dir, exist_ok=True)
             save_checkpoint(path, meta, _stack(z, z_good), _stack(opt_state, opt_good), state, hist)
 
     t_start = time.perf_counter() - state["elapsed"]
     bar = None
-    if progress:
+    if progress and main_process:
         from tqdm.auto import tqdm
         bar = tqdm(total=iterations, initial=min(state["k"], iterations), desc="tune", unit="it", dynamic_ncols=True)
     try:
@@ -554,7 +558,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
             if time_budget is not None and state["elapsed"] >= time_budget and not state["stopped"]:
                 state["stopped"] = "budget"
             record = dict(iteration=k, train_loss=loss, val_loss=v_loss, grad_norm=gnorm, train_diverged=ndiv,
-                          val_diverged=v_div, elapsed=state["elapsed"], val_constraints=v_c[state["best_restart"]].tolist())
+                          val_diverged=v_div, elapsed=state["elapsed"], val_constraints=v_c[state["best_restart"]].tolist(),
+                          accepted=[int(a) for a in accept])
             for name in HIST_SCALARS:
                 hist[name].append(record[name])
             for name in fields:

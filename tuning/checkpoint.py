@@ -18,8 +18,8 @@ from jaxslider.atomic import atomic_write
 CHECKPOINT_FILE = "checkpoint.npz"
 CHECKPOINT_FORMAT = "jaxslider.tune-checkpoint/1"
 HIST_SCALARS = ("iteration", "train_loss", "val_loss", "grad_norm", "train_diverged", "val_diverged", "elapsed",
-                "val_constraints")  # per iteration: a scalar, or one value per restart / requirement
-HIST_INTS = ("iteration", "train_diverged", "val_diverged")
+                "val_constraints", "accepted")  # per iteration: a scalar, or one value per restart / requirement
+HIST_INTS = ("iteration", "train_diverged", "val_diverged", "accepted")
 
 
 def gains_dict(gains) -> dict:

@@ -31,7 +31,7 @@ DEFAULTS = dict(
     realizations=8, val_realizations=None, test_realizations=64, iterations=150, horizon=0.5,
     final_horizon=None, final_iterations=0, settle=0.05, chatter_weight=0.1, lr=0.1, patience=40,
     risk="mean", require=(), require_quantile=0.99, restarts=1, spread=0.5, devices="auto", seed=0,
-    test_seed=None, budget=None, block=100, grad_quantizer="noise",
+    test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=1,
 )
 EXIT_INFEASIBLE = 3
 
@@ -97,14 +97,16 @@ def setup(preset: str = "realistic", gains: str | None = None, overrides=(), see
     return setup_from_args(ns)
 
 
-def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), spec=None, sampling: str | None = None,
+def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), duration: float | None = None,
+         dt: float | None = None, spec=None, sampling: str | None = None,
          freeze=None, bounds: dict | None = None, checkpoint_dir: str | None = None, resume: bool = False,
          progress: bool = True, log=print, setup_done=None, **options) -> TuneReport:
     """Tune a preset's (or a gains file's) gains; keyword `options` are `DEFAULTS`' names.
 
     Args:
       preset: 'paper' | 'realistic' | 'nominal'; gains: a gains file to start from; overrides: NAME=VALUE
-        strings as `--set`; spec: uncertainty spec (UncertaintySpec, dict or file path; default the
+        strings as `--set`; duration [s]: the evaluation run (validation, held out; default the
+        preset's 2 s); dt [s]: the control period; spec: uncertainty spec (UncertaintySpec, dict or file path; default the
         preset's); sampling: 'random' | 'lhs' | 'sobol'.
       options: realizations, val_realizations, test_realizations, iterations, horizon [s],
         final_horizon [s] and final_iterations (a second stage at that horizon), settle [s],
@@ -112,7 +114,9 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), s
         ...), require_quantile, restarts, spread, devices ('auto' | N), seed, test_seed (default: seed),
         budget [s] (wall time of the tuning loop), block (rollout checkpoint block [periods]),
         grad_quantizer ('noise': the quantiser's additive-noise model in gradient passes; 'round': the
-        true quantiser with a straight-through derivative, as before issue 12).
+        true quantiser with a straight-through derivative, as before issue 12), validate_every (iterations
+        between validations on the full run; patience counts validations).
+      setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
       log: called with each line of progress text (None: silent).
@@ -128,13 +132,15 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), s
     parallel.request_cpu_devices(o["devices"])
     say = log or (lambda *_: None)
 
+    import jax
     from jaxslider import uncertainty
     from jaxslider.gains import Gains
     from .autotune import autotune
     from .objective import Objective
     from .realizations import TRAIN, VALIDATION, realization_set
 
-    gains0, plant, cfg = setup_done if setup_done is not None else setup(preset, gains, overrides, o["seed"])
+    gains0, plant, cfg = (setup_done if setup_done is not None
+                          else setup(preset, gains, overrides, o["seed"], duration=duration, dt=dt))
     if isinstance(spec, str):
         spec = uncertainty.load_spec(spec)
     elif isinstance(spec, dict):
@@ -160,6 +166,12 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), s
     for c, _ in stages:
         obj.window_start(c)
     n_dev = parallel.n_devices(o["devices"])
+    if o["devices"] == "auto" and n_dev < parallel.cpu_cores() and jax.devices()[0].platform == "cpu":
+        say(f"note: {n_dev} CPU device(s) for {parallel.cpu_cores()} cores: JAX had started before tune() could ask "
+            f"for one per core; call tuning.parallel.request_cpu_devices('auto') before any JAX work")
+    if risk.kind == "cvar" and (1 - risk.alpha) * n_train < 1.5:
+        say(f"note: risk {risk} over {n_train} training realizations averages {risk.tail(n_train):.2g} of them "
+            f"(as 'worst'); use at least {math.ceil(1.5 / (1 - risk.alpha))} realizations for a tail mean")
     free = [n for n in Gains._fields if n not in freeze]
     say(f"preset {preset}: tuning {len(free)} gains (frozen: {', '.join(freeze) or 'none'}) on {n_train} training "
         f"realizations of the {'given' if spec is not uncertainty.DEFAULT_SPECS.get(preset) else preset} uncertainty "
@@ -174,7 +186,7 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), s
                    checkpoint_dir=checkpoint_dir, resume=resume, rollout_checkpoint=o["block"], progress=progress,
                    risk=risk, requirements=reqs, quantile=o["require_quantile"], restarts=o["restarts"],
                    spread=o["spread"], devices=n_dev, time_budget=o["budget"],
-                   smooth_quantizer=o["grad_quantizer"] == "noise")
+                   smooth_quantizer=o["grad_quantizer"] == "noise", validate_every=o["validate_every"])
     t_tune = time.perf_counter() - t0
     h = res.history
     say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {t_tune:.0f} s; best validation risk "
@@ -191,8 +203,10 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), s
         requirements.append(dict(requirement=str(r), quantile=o["require_quantile"], met=bool(met),
                                  validation_c=res.val_constraints[j],
                                  held_out_fraction=after["fraction"] if held else None,
+                                 before_fraction=held["requirements"][str(r)]["before"]["fraction"] if held else None,
                                  held_out_value=after["quantile_value"] if held else None))
     report = dict(format="jaxslider.tune-report/1", preset=preset, seed=o["seed"], test_seed=test_seed,
+                  duration_s=cfg.duration, dt_s=cfg.controller.dt,
                   options={k: (list(v) if isinstance(v, tuple) else v) for k, v in o.items()}, risk=str(risk),
                   devices=n_dev, frozen=list(freeze),
                   tuning=dict(iterations=int(len(h.iteration)), stopped=res.stopped, seconds=t_tune,
@@ -293,7 +307,7 @@ def _check(o: dict) -> None:
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
             raise ValueError(f"--{name.replace('_', '-')} = {v!r} must be an integer >= {low}")
     for name, low in (("realizations", 1), ("test_realizations", 0), ("iterations", 1), ("patience", 0),
-                      ("final_iterations", 0), ("restarts", 1), ("block", 0)):
+                      ("final_iterations", 0), ("restarts", 1), ("block", 0), ("validate_every", 1)):
         integer(name, low)
     if o["val_realizations"] is not None:
         integer("val_realizations", 1)

@@ -54,6 +54,8 @@ def register(sub):
     p.add_argument("--grad-quantizer", choices=("noise", "round"), default=d["grad_quantizer"],
                    help="sensor quantiser in gradient passes: its additive-noise model (q^2/12) or the true rounding "
                         "with a straight-through derivative (default %(default)s; evaluations always round)")
+    p.add_argument("--validate-every", type=int, default=d["validate_every"], metavar="K",
+                   help="iterations between validations on the full run (default %(default)s)")
     p.add_argument("--budget", type=float, metavar="S", help="stop tuning after this wall time [s]")
     p.add_argument("--settle", type=float, default=d["settle"], metavar="S",
                    help="start of the evaluation window of the loss [s] (default %(default)s)")
@@ -67,6 +69,9 @@ def register(sub):
                    help="gains kept fixed (default: Delta_bar and the gains the controller does not use; '' for none)")
     p.add_argument("--checkpoint-dir", metavar="DIR", help="where to checkpoint (default: OUT.ckpt; '' for none)")
     p.add_argument("--resume", metavar="DIR", help="continue the run checkpointed in DIR (same settings)")
+    p.add_argument("--coordinator", metavar="HOST:PORT", help="multi-host: jax.distributed coordinator address")
+    p.add_argument("--num-processes", type=int, metavar="N", help="multi-host: process count")
+    p.add_argument("--process-id", type=int, metavar="I", help="multi-host: this process's index")
     p.add_argument("--report", metavar="FILE.json", help="also write the report as JSON")
     p.add_argument("--plot", metavar="FILE.png", help="draw the tuning history")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -102,7 +107,7 @@ def run(args) -> int:
                    chatter_weight=args.chatter_weight, lr=args.lr, patience=args.patience, risk=args.risk,
                    require=tuple(args.require), require_quantile=args.require_quantile, restarts=args.restarts,
                    devices=args.devices, seed=args.seed, test_seed=args.test_seed, budget=args.budget,
-                   grad_quantizer=args.grad_quantizer)
+                   grad_quantizer=args.grad_quantizer, validate_every=args.validate_every)
     from tuning.job import _check, check_freeze
     check_freeze(freeze)
     from tuning.risk import parse_requirement, parse_risk
@@ -110,21 +115,38 @@ def run(args) -> int:
     for r in args.require:
         parse_requirement(r)
     _check({**DEFAULTS, **options})
+    multi = (args.coordinator, args.num_processes, args.process_id)
+    if any(v is not None for v in multi) and not all(v is not None for v in multi):
+        raise ValueError("multi-host needs all of --coordinator, --num-processes and --process-id")
+    if args.coordinator and not (args.num_processes >= 1 and 0 <= args.process_id < args.num_processes):
+        raise ValueError(f"--process-id = {args.process_id} must be in [0, --num-processes = {args.num_processes})")
     from tuning import parallel
     parallel.request_cpu_devices(args.devices)  # before JAX starts
+    import jax
+    if args.coordinator:
+        jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes,
+                                   process_id=args.process_id)
+        if args.devices not in ("auto", str(len(jax.devices()))):
+            raise ValueError(f"--devices {args.devices}: a multi-host run must use every device ({len(jax.devices())} "
+                             f"over {jax.process_count()} processes)")
+    main_process = jax.process_index() == 0
     from .common import setup_from_args
     preset = setup_from_args(args)
-    if ckpt_dir:
+    say = print if main_process else None
+    if ckpt_dir and main_process:
         os.makedirs(ckpt_dir, exist_ok=True)
         print(f"checkpoints in {ckpt_dir} (resume with --resume {ckpt_dir})")
     from tuning.job import tune
     try:
         rep = tune(args.preset, spec=args.spec, sampling=args.sampling, freeze=freeze, checkpoint_dir=ckpt_dir,
-                   resume=args.resume is not None, progress=not args.no_progress, setup_done=preset, **options)
+                   resume=args.resume is not None, progress=not args.no_progress, setup_done=preset, log=say,
+                   **options)
     except KeyboardInterrupt:
         if ckpt_dir:
             print(f"interrupted: resume with --resume {ckpt_dir}")
         raise
+    if not main_process:  # the other hosts computed the same result; process 0 reports and writes
+        return 0
     print(rep.text)
     t = rep.report["tuning"]
     if t["validation_diverged"] == t["validation_realizations"]:
