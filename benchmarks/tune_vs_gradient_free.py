@@ -7,8 +7,8 @@ the same wall-clock budget, on the same loss and realizations, held-out results 
     pip install -e '.[bench]'                                          # cma and optuna
 
 The problem is the one `jaxslider tune` solves with its defaults (`tuning.tune`, preset realistic,
-its default uncertainty spec): the same 8 training realizations (`realization_set(spec, plant,
-seed, 8, TRAIN)`, quantiser replaced by its additive-noise model, `smooth_quantiser`), horizon
+its default uncertainty spec): the same training realizations (`realization_set(spec, plant,
+seed, N, TRAIN)`, N = `tuning.job.DEFAULTS['realizations']`, 16), quantiser replaced by its additive-noise model, `smooth_quantiser`), horizon
 0.5 s, `Objective(settle=0.05, w_chatter=0.1)`, risk mean, the same free gains
 (`tuning.job.default_frozen`) and bounds (`default_bounds`) in the same unconstrained coordinates z
 (`autotune.make_transforms`), the start at the preset's gains (Table 1).
@@ -38,7 +38,7 @@ or just under T; the gradient tuner checks its budget after each iteration (it s
 iterations or patience under `auto`). `--budget S` gives S to all (the gradient tuner as
 `tune(budget=S)`).
 
-Selection, the same rule for all: the candidate with the best risk on the same 8 validation
+Selection, the same rule for all: the candidate with the best risk on the same N validation
 realizations (VALIDATION stream, the full 2 s run, true quantiser), as `tune` selects. The gradient
 tuner validates the gains of every iteration; a gradient-free tuner validates its best-so-far
 candidate (lowest training loss) whenever it has changed, at most once per 12 candidates (CMA-ES:
@@ -46,9 +46,9 @@ once per generation), and the start (Table 1) first, as the gradient tuner's ite
 inside its budget.
 
 Loss evaluations are counted in forward-equivalents: one = the training loss of one candidate
-(8 realizations, 0.5 s, forward). The gradient worker measures, after its run and outside the
+(N realizations, 0.5 s, forward). The gradient worker measures, after its run and outside the
 budget, what one gradient (its jacobian pass, rollout checkpoint block 100) and one validation
-(8 realizations, 2 s) cost in those units, and every tuner's count uses those ratios.
+(N realizations, 2 s) cost in those units, and every tuner's count uses those ratios.
 
 Held out: Table 1 and every tuner's selected gains on `--held-out` realizations of the default spec
 for `--test-seed` (`jaxslider.robustness.run_study`, full run), i.e. the numbers of
@@ -71,7 +71,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 TUNERS = ("gradient", "cma", "optuna")
 PRESET = "realistic"
-# the problem of `jaxslider tune`'s defaults (tuning.job.DEFAULTS: 8 realizations, 0.5 s, settle 0.05 s,
+# the problem of `jaxslider tune`'s defaults (tuning.job.DEFAULTS: 16 realizations, 0.5 s, settle 0.05 s,
 # chatter weight 0.1, risk mean); --quick: a smoke run that finishes in seconds
 FULL = dict(duration=None, horizon=None, realizations=None, settle=None, chatter_weight=None, budget="auto",
             held_out=256)

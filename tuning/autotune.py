@@ -367,9 +367,9 @@ def restart_starts(z0, transforms, restarts: int, spread: float, seed: int):
 
 
 def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, objective: Objective = Objective(),
-             spec=None, sampling: str | None = None, n_train: int = 8, n_val: int = 8, seed: int = 0,
+             spec=None, sampling: str | None = None, n_train: int = 16, n_val: int = 16, seed: int = 0,
              train: Realizations | None = None, val: Realizations | None = None, iterations: int = 150,
-             optimizer: optax.GradientTransformation | None = None, learning_rate: float = 0.03,
+             optimizer: optax.GradientTransformation | None = None, learning_rate: float = 0.1,
              freeze=(), bounds: dict | None = None, clip_norm: float = 1.0, patience: int = 40,
              validate_every: int = 1, checkpoint_dir: str | None = None, checkpoint_every: int = 5,
              resume: bool = True, rollout_checkpoint: int = 0, progress: bool = True,
