@@ -4,7 +4,7 @@ exact commands it ran and one markdown table.
 
     python benchmarks/bench_tune.py devices     # defaults with --devices auto vs --devices 1
     python benchmarks/bench_tune.py seeds       # --seed 0 and --seed 1, the same held-out set
-    python benchmarks/bench_tune.py risk        # --risk mean vs cvar:0.9 vs worst, equal budget
+    python benchmarks/bench_tune.py risk        # --risk mean vs cvar:0.9, equal budget
     python benchmarks/bench_tune.py require     # --require max_error<=B for a ladder of bounds
     python benchmarks/bench_tune.py quantizer   # --grad-quantizer noise vs round
     python benchmarks/bench_tune.py all --json out.json
@@ -83,7 +83,7 @@ def case_risk(a, work):
     # equal budget: the same iterations and patience 0 (no early stop), so each gets the same gradients
     base = ["--patience", "0"]
     runs = {k: run_tune([*base, "--risk", k], work, k.replace(":", "_"), a.held_out, a.test_seed)
-            for k in ("mean", "cvar:0.9", "worst")}
+            for k in ("mean", "cvar:0.9")}
     print(HEAD)
     print(row("Table 1 (start)", runs["mean"], "before"))
     for k, r in runs.items():

@@ -4,28 +4,29 @@
     f = element_map(fn, mesh, chunk=4)                    # fn(gains, plant, key) -> pytree
     out = f(gains_e, plants_e, keys_e)                    # numpy, every leaf (E, ...), E = padded(n, ...)
 
-The E elements are processed in groups of devices x chunk, one compiled call per group (a host
-loop, as `jaxslider.robustness.run_configuration` does): each device runs `vmap` of fn over
-exactly `chunk` elements and the outputs are all-gathered. The chunk size is fixed, not derived
-from E / devices, so every element is computed by the same compiled per-device program whatever
-the number of devices (a `lax.map` over a device's share would not be: XLA simplifies a loop of
-one trip differently, and the last bits change), and every reduction (the risk, the mean
-gradient) runs afterwards on the same gathered array, in one program of its own: 1 and N devices
-give the same results bit for bit. Elements beyond the real count are padding (copies of element
-0) and are sliced off.
+The E elements are cut into slices of `chunk`; slice s runs on device s mod D as one call of a
+single-device program, `jit(vmap(fn))` over exactly `chunk` elements, the same program on every
+device (one host thread per local device dispatches its slices, so the devices run at once; each
+device compiles it once). The chunk size is fixed, not derived from E / devices, so every element
+is computed by the same compiled code whatever the number of devices, and every reduction (the
+risk, the mean gradient) runs afterwards on the same gathered array, in a program of its own:
+1 and N devices give the same results bit for bit. (A `shard_map` over a mesh of N devices does
+not, for the gradient: its backward pass, partitioned for N devices, rounds differently in the
+last bits from the one-device program; a `lax.map` over each device's share neither: XLA compiles
+a one-trip loop differently.) Across hosts each process runs the slices of its own devices and
+`multihost_utils.process_allgather` exchanges them. Elements beyond the real count are padding
+(copies of element 0) and are sliced off.
 
 On CPU, XLA runs one device's loop on one thread; `request_cpu_devices` makes one CPU device per
 core (before JAX starts), as `jaxslider robustness --devices auto` does.
 """
 from __future__ import annotations
 
+import concurrent.futures
 import os
-from typing import NamedTuple
 
 import jax
 import numpy as np
-from jax.sharding import NamedSharding
-from jax.sharding import PartitionSpec as P
 
 from jaxslider.robustness import cpu_cores, make_mesh  # noqa: F401  (re-exported)
 
@@ -72,47 +73,47 @@ def pad_index(n: int, total: int) -> np.ndarray:
     return idx
 
 
-def put_sharded(mesh, tree):
-    """Host arrays (leading axis E) as global arrays sharded over 'r' (works across processes)."""
-    sharding = NamedSharding(mesh, P("r"))
+class ElementMap:
+    """fn over E elements in slices of `chunk`, slice s on device s mod D (`element_map`)."""
 
-    def put(a):
-        a = np.asarray(a)
-        return jax.make_array_from_callback(a.shape, sharding, lambda idx: a[idx])
+    def __init__(self, fn, mesh, chunk: int):
+        self.call = jax.jit(jax.vmap(fn))  # one single-device program, the same on every device
+        self.devices = tuple(mesh.devices.flat)
+        self.mesh, self.chunk = mesh, chunk
+        self._pool = None
 
-    return jax.tree.map(put, tree)
-
-
-class ElementMap(NamedTuple):
-    """fn over E elements, in groups of devices x chunk, one compiled call per group (`element_map`)."""
-
-    call: object  # jit(shard_map(vmap(fn))): one group of devices x chunk elements -> replicated outputs
-    mesh: object
-    chunk: int
+    def _slices_of(self, process: int, n_slices: int) -> list:
+        D = len(self.devices)
+        return [s for s in range(n_slices) if self.devices[s % D].process_index == process]
 
     def __call__(self, *host_args):
         """fn applied to every element of host (numpy) pytrees with a leading axis E, a multiple of
         devices x chunk; returns numpy outputs with a leading axis E."""
         n = jax.tree.leaves(host_args)[0].shape[0]
-        step = self.mesh.devices.size * self.chunk
-        outs = []
-        for s in range(0, n, step):
-            group = jax.tree.map(lambda a: a[s:s + step], host_args)
-            outs.append(self.call(*put_sharded(self.mesh, group)))  # dispatched asynchronously
-        outs = [jax.tree.map(lambda a: np.asarray(a.addressable_data(0)), o) for o in outs]
-        return jax.tree.map(lambda *a: np.concatenate(a), *outs)
+        c, D = self.chunk, len(self.devices)
+        n_slices = n // c
+
+        def run(s):
+            dev = self.devices[s % D]
+            part = jax.tree.map(lambda a: jax.device_put(np.asarray(a)[s * c:(s + 1) * c], dev), host_args)
+            return jax.tree.map(np.asarray, self.call(*part))
+
+        mine = self._slices_of(jax.process_index(), n_slices)
+        if self._pool is None:  # one thread per local device: their slices (and first compilations) overlap
+            n_local = sum(d.process_index == jax.process_index() for d in self.devices)
+            self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=n_local)
+        outs = dict(zip(mine, self._pool.map(run, mine)))
+        if jax.process_count() > 1:  # every process has the same number of slices (n_slices is a multiple of D)
+            from jax.experimental import multihost_utils
+            stacked = jax.tree.map(lambda *a: np.stack(a), *[outs[s] for s in mine])
+            every = multihost_utils.process_allgather(stacked)  # (processes, slices each, chunk, ...)
+            outs = {}
+            for p in range(jax.process_count()):
+                for k, s in enumerate(self._slices_of(p, n_slices)):
+                    outs[s] = jax.tree.map(lambda a: np.asarray(a)[p, k], every)
+        return jax.tree.map(lambda *a: np.concatenate(a), *[outs[s] for s in range(n_slices)])
 
 
 def element_map(fn, mesh, chunk: int = DEFAULT_CHUNK) -> ElementMap:
-    """`ElementMap` of fn(*per-element args) -> pytree (module docstring).
-
-    Every device runs `vmap(fn)` over exactly `chunk` elements per call and the outputs are
-    all-gathered, so the compiled per-device program is the same for any number of devices.
-    """
-    def local(*args):
-        out = jax.vmap(fn)(*args)
-        return jax.tree.map(lambda a: jax.lax.all_gather(a, "r", tiled=True), out)
-
-    # check_vma=False: rollout builds its scan carry from constants (replicated), inputs vary per device
-    call = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=P("r"), out_specs=P(), check_vma=False))
-    return ElementMap(call, mesh, chunk)
+    """`ElementMap` of fn(*per-element args) -> pytree (module docstring)."""
+    return ElementMap(fn, mesh, chunk)
