@@ -86,38 +86,23 @@ def read_json(path, nonfinite: str = "marker"):
         raise StrictLoadError(f"{path}: not valid JSON: nested too deeply") from None
 
 
-def first_duplicate(obj, where: str = "") -> str | None:
-    """Dotted path of the first key that appears twice anywhere in obj (objects parsed by `loads`)."""
+def _walk(obj, where: str = ""):
+    """(dotted path, node) of obj and everything in it, depth first, parents before children."""
+    yield where, obj
     if isinstance(obj, dict):
-        dup = getattr(obj, "duplicate", None)
+        for k, v in obj.items():
+            yield from _walk(v, f"{where}.{k}" if where else str(k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            yield from _walk(v, f"{where}[{i}]")
+
+
+def first_duplicate(obj) -> str | None:
+    """Dotted path of the first key that appears twice anywhere in obj (objects parsed by `loads`)."""
+    for where, node in _walk(obj):
+        dup = getattr(node, "duplicate", None) if isinstance(node, dict) else None
         if dup is not None:
             return f"{where}.{dup}" if where else dup
-        for k, v in obj.items():
-            hit = first_duplicate(v, f"{where}.{k}" if where else str(k))
-            if hit:
-                return hit
-    elif isinstance(obj, list):
-        for i, v in enumerate(obj):
-            hit = first_duplicate(v, f"{where}[{i}]")
-            if hit:
-                return hit
-    return None
-
-
-def first_marker(obj, where: str = "") -> tuple[str, NonFinite] | None:
-    """(path, marker) of the first NonFinite/HugeInt value in obj, or None."""
-    if isinstance(obj, NonFinite):
-        return where or "the top level", obj
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            hit = first_marker(v, f"{where}.{k}" if where else str(k))
-            if hit:
-                return hit
-    elif isinstance(obj, list):
-        for i, v in enumerate(obj):
-            hit = first_marker(v, f"{where}[{i}]")
-            if hit:
-                return hit
     return None
 
 
