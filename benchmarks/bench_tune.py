@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import subprocess
 import sys
 import tempfile
@@ -34,8 +35,7 @@ def run_tune(extra: list[str], work: str, name: str, held_out: int, test_seed: i
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
-    print("$ " + " ".join(cmd[:2] + [c if "<" not in c else f"'{c}'" for c in cmd[2:]]), f"  # rc {p.returncode}, {wall:.0f} s",
-          flush=True)
+    print("$ " + shlex.join(cmd), f"  # rc {p.returncode}, {wall:.0f} s", flush=True)
     if p.returncode not in (0, 3):
         raise SystemExit(f"{name}: jaxslider tune failed ({p.returncode}): {p.stderr.strip()[-500:]}")
     r = json.load(open(rep))

@@ -34,11 +34,11 @@ DEFAULT_CHUNK = 4  # elements per vmap: 4 float64 lanes of AVX2
 
 
 def request_cpu_devices(devices) -> None:
-    """Ask XLA:CPU for one device per core ('auto') or N devices, if JAX has not started and
+    """Ask XLA:CPU for one device per core ('auto') or N devices (at most one per core), if JAX has not started and
     XLA_FLAGS does not fix their number. No effect on GPUs; harmless once JAX has started."""
     if devices in (None, "", 1, "1"):
         return
-    n = cpu_cores() if devices == "auto" else int(devices)
+    n = cpu_cores() if devices == "auto" else min(int(devices), cpu_cores())  # more threads than cores: no gain
     if n < 2 or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return
     try:

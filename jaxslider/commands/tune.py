@@ -133,12 +133,15 @@ def run(args) -> int:
     from .common import setup_from_args
     preset = setup_from_args(args)
     say = print if main_process else None
-    if ckpt_dir and main_process:
-        os.makedirs(ckpt_dir, exist_ok=True)
+    spec = None
+    if args.spec:
+        from ..uncertainty import load_spec
+        spec = load_spec(args.spec)
+    if ckpt_dir and main_process:  # the folder is made with the first checkpoint: a refusal below leaves nothing
         print(f"checkpoints in {ckpt_dir} (resume with --resume {ckpt_dir})")
     from tuning.job import tune
     try:
-        rep = tune(args.preset, spec=args.spec, sampling=args.sampling, freeze=freeze, checkpoint_dir=ckpt_dir,
+        rep = tune(args.preset, spec=spec, sampling=args.sampling, freeze=freeze, checkpoint_dir=ckpt_dir,
                    resume=args.resume is not None, progress=not args.no_progress, setup_done=preset, log=say,
                    **options)
     except KeyboardInterrupt:
