@@ -538,7 +538,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                     state["scale"][r] *= 0.5
                     state["rejected"] += 1
             if not math.isnan(v_loss[0]):
-                state["lam"] = update_multiplier(np.asarray(state["lam"]).reshape(R, m), v_c, rho).tolist()
+                lam_h = np.asarray(state["lam"]).reshape(R, m)  # multipliers move only where the iterate was kept
+                state["lam"] = np.where(accept[:, None], update_multiplier(lam_h, v_c, rho), lam_h).tolist()
                 improved = False
                 for r in range(R):
                     worst_c = float(np.max(v_c[r])) if m else -math.inf
