@@ -71,7 +71,8 @@ def test_quantile_weights_reproduce_numpy_quantile(q):
     w = np.asarray(quantile_weights(jnp.asarray(x), q))
     assert float(w @ x) == pytest.approx(float(np.quantile(x, q)), rel=1e-12, abs=1e-15)
     req = Requirement("rms", 2.0)
-    assert float(constraint_value(jnp.asarray(x), req, q)) == pytest.approx(np.quantile(x, q) / 2.0 - 1.0, rel=1e-12)
+    y = np.abs(x)
+    assert float(constraint_value(jnp.asarray(y), req, q)) == pytest.approx(np.log(np.quantile(y, q) / 2.0), rel=1e-12)
 
 
 def test_requirements_parse_and_count_the_realizations_that_meet_them():
@@ -172,7 +173,7 @@ def test_a_violated_requirement_is_met_after_tuning(tiny):
     chatter = lambda g: np.asarray(batch_terms(g, val, cfg, obj).chatter)
     bound = 0.7 * float(np.max(chatter(free.gains)))  # the unconstrained optimum violates it by 43 %
     res = autotune(gains, plant, cfg, requirements=[f"chatter<={bound}"], quantile=1.0, **kw)
-    assert res.history.val_constraints[0, 0] > 1  # the start violates it by more than 2x
+    assert res.history.val_constraints[0, 0] > np.log(2)  # the start violates it by more than 2x
     assert res.feasible and res.val_constraints[0] <= 0, res.val_constraints
     assert np.max(chatter(res.gains)) <= bound
     assert res.best_val_loss > free.best_val_loss  # the requirement costs tracking

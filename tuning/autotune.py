@@ -59,8 +59,8 @@ from .checkpoint import (CHECKPOINT_FILE, HIST_INTS, HIST_SCALARS, empty_history
 from . import parallel
 from .objective import Objective, realization_jacobian, realization_terms, smooth_quantiser
 from .realizations import TRAIN, VALIDATION, Realizations, max_delay, realization_set
-from .risk import (Requirement, Risk, augmented_lagrangian, constraint_value, parse_requirement, parse_risk,
-                   risk_value, risk_weights, quantile_weights, update_multiplier)
+from .risk import (Requirement, constraint_quantile, constraint_value, parse_requirement, parse_risk, quantile_weights,
+                   risk_value, risk_weights, update_multiplier)
 
 ACCEPT = 1.5  # an iterate whose training risk exceeds ACCEPT x its restart's best so far is rejected
 GROW = 1.2  # step-scale growth after an accepted iterate (halved after a rejected one), up to 1
@@ -204,7 +204,7 @@ class History(NamedTuple):
     gains: dict  # name -> (K,) gain values at which train_loss was computed
     train_loss_all: np.ndarray  # (K, R)
     val_loss_all: np.ndarray  # (K, R)
-    val_constraints: np.ndarray  # (K, m) requirement values c = Q_q(g)/bound - 1 on validation (NaN: not validated)
+    val_constraints: np.ndarray  # (K, m) requirement values c = ln(Q_q(g)/bound) on validation (NaN: not validated)
     accepted: np.ndarray  # (K,) bool: the iterate was kept (False: rejected, see step rejection)
 
 
@@ -306,7 +306,8 @@ def _update(z, opt_state, lam, scale, terms, jac, *, transforms, objective, opt,
     for j, r in enumerate(reqs):
         g = _constraint_metric(terms, r, objective)
         a = jnp.maximum(0.0, lam[:, j] + rho * c[:, j])  # d psi / d c
-        coef.append((a[:, None] * quantile_weights(g, q) / r.bound, 1 + fields.index(r.field)))
+        coef.append((a[:, None] * quantile_weights(g, q) / constraint_quantile(g, q)[:, None],  # d c / d g_i
+                     1 + fields.index(r.field)))
     g_gains = jax.tree.map(lambda J: sum(jnp.sum(wt * J[..., row], axis=1) for wt, row in coef), jac)
     mask = _free_mask(jax.tree.map(lambda a: a[0], z), transforms)
 
@@ -482,7 +483,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     m = len(reqs)
     state = dict(k=0, best_key=[1, math.inf], best_val=math.inf, best_iter=-1, best_restart=0,
                  best=gains_dict(start), best_c=[math.nan] * m, since=0, stopped="", elapsed=0.0,
-                 lam=[[0.0] * m for _ in range(R)], scale=[1.0] * R, best_train=[math.inf] * R, rejected=0)
+                 lam=[[0.0] * m for _ in range(R)], scale=[1.0] * R, best_train=[math.inf] * R,
+                 best_c_train=[math.inf] * R, rejected=0)
     z_good, opt_good = z, opt_state  # each restart's last accepted iterate (step rejection)
     hist = empty_history(fields)
     meta = fingerprint(gains0, plant, [repr(c) for c, _ in stages], specs, objective, train, val, freeze, bounds,
@@ -517,22 +519,27 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
             gains_k = _gains_lists(jax.vmap(lambda zz: from_unconstrained(zz, transforms))(z))
             lam = jnp.asarray(state["lam"], jnp.float64).reshape(R, m)
             scale = jnp.asarray(state["scale"], jnp.float64)
-            z_new, opt_new, loss, _, gnorm, ndiv = train_step(stage_of[k], z, opt_state, lam, scale)
+            z_new, opt_new, loss, c_tr, gnorm, ndiv = train_step(stage_of[k], z, opt_state, lam, scale)
             v_loss, v_c, v_div = [math.nan] * R, np.full((R, m), np.nan), [-1] * R
             if k % validate_every == 0:
                 v_loss, v_c, v_div = val_eval(z)
                 v_loss, v_c, v_div = np.asarray(v_loss).tolist(), np.asarray(v_c), np.asarray(v_div).tolist()
             loss, gnorm, ndiv = np.asarray(loss).tolist(), np.asarray(gnorm).tolist(), np.asarray(ndiv).tolist()
-            # step rejection: an iterate whose training risk rose above ACCEPT x the best so far is
-            # dropped, the restart goes back to its last accepted iterate and halves its step scale;
-            # each accepted iterate grows the scale again by GROW, up to 1 (a trust region on the step)
-            accept = np.array([not (loss[r] > ACCEPT * state["best_train"][r]) for r in range(R)])
+            c_max = np.max(np.asarray(c_tr), axis=1).tolist() if m else [math.inf] * R  # inf: no requirement to approach
+            # step rejection: an iterate whose training risk rose above ACCEPT x the best so far, and
+            # that did not bring the requirements closer either (its worst training constraint is no
+            # lower than the best so far), is dropped: the restart goes back to its last accepted
+            # iterate and halves its step scale; each accepted iterate grows the scale again by GROW,
+            # up to 1 (a trust region on the step)
+            accept = np.array([loss[r] <= ACCEPT * state["best_train"][r] or c_max[r] < state["best_c_train"][r]
+                               for r in range(R)])
             # commit the iteration (all or nothing: an interrupt above leaves the previous state)
             z_good, opt_good = _select(accept, z, z_good), _select(accept, opt_state, opt_good)
             z, opt_state = _select(accept, z_new, z_good), _select(accept, opt_new, opt_good)
             for r in range(R):
                 if accept[r]:
                     state["best_train"][r] = min(state["best_train"][r], loss[r])
+                    state["best_c_train"][r] = min(state["best_c_train"][r], c_max[r])
                     state["scale"][r] = min(1.0, state["scale"][r] * GROW)
                 else:
                     state["scale"][r] *= 0.5

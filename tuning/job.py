@@ -32,6 +32,7 @@ DEFAULTS = dict(
     final_horizon=None, final_iterations=0, settle=0.05, chatter_weight=0.1, lr=0.1, patience=40,
     risk="mean", require=(), require_quantile=0.99, restarts=1, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=1,
+    penalty=1.0,
 )
 EXIT_INFEASIBLE = 3
 
@@ -115,7 +116,8 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), d
         budget [s] (wall time of the tuning loop), block (rollout checkpoint block [periods]),
         grad_quantizer ('noise': the quantiser's additive-noise model in gradient passes; 'round': the
         true quantiser with a straight-through derivative, as before issue 12), validate_every (iterations
-        between validations on the full run; patience counts validations).
+        between validations on the full run; patience counts validations), penalty (rho of the
+        augmented Lagrangian).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
@@ -186,7 +188,8 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), d
                    checkpoint_dir=checkpoint_dir, resume=resume, rollout_checkpoint=o["block"], progress=progress,
                    risk=risk, requirements=reqs, quantile=o["require_quantile"], restarts=o["restarts"],
                    spread=o["spread"], devices=n_dev, time_budget=o["budget"],
-                   smooth_quantizer=o["grad_quantizer"] == "noise", validate_every=o["validate_every"])
+                   smooth_quantizer=o["grad_quantizer"] == "noise", validate_every=o["validate_every"],
+                   rho=o["penalty"])
     t_tune = time.perf_counter() - t0
     h = res.history
     say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {t_tune:.0f} s; best validation risk "
@@ -320,6 +323,8 @@ def _check(o: dict) -> None:
             raise ValueError(f"--{name.replace('_', '-')} = {v!r} must be finite and > 0 [s]")
     if not (math.isfinite(o["chatter_weight"]) and o["chatter_weight"] >= 0):
         raise ValueError(f"--chatter-weight = {o['chatter_weight']!r} must be finite and >= 0")
+    if not (isinstance(o["penalty"], (int, float)) and math.isfinite(o["penalty"]) and o["penalty"] > 0):
+        raise ValueError(f"--penalty = {o['penalty']!r} must be finite and > 0")
     if not (math.isfinite(o["spread"]) and o["spread"] >= 0):
         raise ValueError(f"--spread = {o['spread']!r} must be finite and >= 0")
     if not (math.isfinite(o["settle"]) and 0 <= o["settle"] < o["horizon"]):

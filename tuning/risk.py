@@ -17,9 +17,12 @@ Requirements (`Requirement`, `--require NAME<=BOUND`, at quantile q, `--require-
 the per-realization metric g_i (rms, max_error, max_voltage, chatter; `tuning.objective.Terms`)
 must satisfy g_i <= BOUND on a fraction q of the plants. Over a batch this is the constraint
 
-    c = Q_q(g) / BOUND - 1 <= 0,       Q_q: the q-quantile, linear interpolation (numpy's default)
+    c = ln(Q_q(g) / BOUND) <= 0,       Q_q: the q-quantile, linear interpolation (numpy's default)
 
-(again a fixed-weight combination of two order statistics, so its gradient is exact). Each
+(Q_q is a fixed-weight combination of two order statistics, so its gradient is exact; the log
+makes c a relative violation, O(1) even when a start misses the bound by 100x, where Q/BOUND - 1
+is 100 and its penalty swamps the risk; on the one hard case measured, docs/tuning.md, neither
+form reached feasibility). Each
 constraint enters the tuning loss through the Powell-Hestenes-Rockafellar augmented Lagrangian
 
     psi(c, lam, rho) = (max(0, lam + rho c)^2 - lam^2) / (2 rho)
@@ -145,14 +148,14 @@ def parse_requirement(text) -> Requirement:
     return Requirement(name, bound)
 
 
+def constraint_quantile(g, q: float):
+    """Q_q(g) over the last axis (differentiable, weights fixed), floored at 1e-300 (c stays finite)."""
+    return jnp.maximum(jnp.sum(quantile_weights(g, q) * g, axis=-1), 1e-300)
+
+
 def constraint_value(g, req: Requirement, q: float):
-    """c = Q_q(g) / bound - 1 for (..., B) metric values g (differentiable, weights fixed)."""
-    return jnp.sum(quantile_weights(g, q) * g, axis=-1) / req.bound - 1.0
-
-
-def augmented_lagrangian(c, lam, rho):
-    """psi(c, lam, rho) of the module docstring, elementwise."""
-    return (jnp.maximum(0.0, lam + rho * c) ** 2 - lam**2) / (2.0 * rho)
+    """c = ln(Q_q(g) / bound) for (..., B) metric values g; c <= 0 where the requirement holds."""
+    return jnp.log(constraint_quantile(g, q) / req.bound)
 
 
 def update_multiplier(lam, c, rho):
