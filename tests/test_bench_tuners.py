@@ -15,6 +15,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPT = os.path.join(ROOT, "benchmarks", "tune_vs_gradient_free.py")
 
 
+@pytest.mark.slow  # a benchmark's smoke test (~60 s): python3 -m pytest -m slow tests/test_bench_tuners.py
 def test_quick_run_has_a_row_per_tuner(tmp_path):
     pytest.importorskip("cma")
     pytest.importorskip("optuna")
