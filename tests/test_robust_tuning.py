@@ -217,3 +217,15 @@ def test_one_and_two_devices_give_the_same_gains_bit_for_bit():
     res = json.loads(p.stdout.strip().splitlines()[-1])
     assert res["devices"] == 2
     assert res["runs"]["1"] == res["runs"]["2"]
+
+
+def test_requirements_wait_for_requirements_from(tiny):
+    """Before `requirements_from` the risk alone is minimised: with it past the last iteration a
+    violated requirement leaves every iterate as it was (the multipliers stay 0; the selection
+    still prefers the least violation, so only the path is compared)."""
+    gains, plant, cfg, kw, free = tiny
+    late = autotune(gains, plant, cfg, requirements=["chatter<=1e-6"], requirements_from=kw["iterations"], **kw)
+    assert late.multipliers == (0.0,) and not late.feasible
+    np.testing.assert_allclose(late.history.train_loss, free.history.train_loss, rtol=1e-9)
+    for name in gains._fields:
+        np.testing.assert_allclose(late.history.gains[name], free.history.gains[name], rtol=1e-9, err_msg=name)

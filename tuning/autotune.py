@@ -295,7 +295,7 @@ def _gains_of(z, *, transforms):
 
 @functools.partial(jax.jit, static_argnames=("transforms", "objective", "opt", "clip_norm", "risk", "reqs", "q", "rho",
                                               "fields"))
-def _update(z, opt_state, lam, scale, terms, jac, *, transforms, objective, opt, clip_norm, risk, reqs, q, rho, fields):
+def _update(z, opt_state, lam, scale, on, terms, jac, *, transforms, objective, opt, clip_norm, risk, reqs, q, rho, fields):
     """From the (R, B) terms and jacobian rows of every restart: (z', opt_state', risk (R,), constraints (R, m),
     |grad_z| (R,), diverged (R,)). One program whatever the number of devices (parallel.py)."""
     tr = dict(transforms)
@@ -305,7 +305,7 @@ def _update(z, opt_state, lam, scale, terms, jac, *, transforms, objective, opt,
     coef = [(risk_weights(terms.loss, risk), 0)]
     for j, r in enumerate(reqs):
         g = _constraint_metric(terms, r, objective)
-        a = jnp.maximum(0.0, lam[:, j] + rho * c[:, j])  # d psi / d c
+        a = on * jnp.maximum(0.0, lam[:, j] + rho * c[:, j])  # d psi / d c (on: 0 before requirements_from)
         coef.append((a[:, None] * quantile_weights(g, q) / constraint_quantile(g, q)[:, None],  # d c / d g_i
                      1 + fields.index(r.field)))
     g_gains = jax.tree.map(lambda J: sum(jnp.sum(wt * J[..., row], axis=1) for wt, row in coef), jac)
@@ -377,7 +377,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
              callback: Callable | None = None, risk="mean", requirements=(), quantile: float = 0.99,
              rho: float = 1.0, restarts: int = 1, spread: float = 0.5, stages=None, val_config=None,
              devices="auto", chunk: int = parallel.DEFAULT_CHUNK, smooth_quantizer: bool = True,
-             time_budget: float | None = None) -> TuneResult:
+             time_budget: float | None = None, requirements_from: int = 0) -> TuneResult:
     """Tune `gains0` (a NamedTuple of scalar gains) by gradient descent on `objective`.
 
     Args:
@@ -395,7 +395,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
       patience: stop after this many validations without a new best (0: never).
       risk: 'mean' | 'cvar:ALPHA' | 'worst' (risk.py), over the realizations' losses.
       requirements: 'NAME<=BOUND' strings or `Requirement`s, each to hold on a fraction `quantile` of
-        the realizations, by an augmented Lagrangian of penalty `rho` (risk.py).
+        the realizations, by an augmented Lagrangian of penalty `rho` (risk.py), from iteration
+        `requirements_from` on (before it the risk alone is minimised and patience does not count).
       restarts, spread: R starting points, gains0 and R - 1 drawn around it (`restart_starts`).
       stages: ((SimConfig, iterations), ...) horizon schedule (default ((config, iterations),)).
       val_config: `SimConfig` of the validation rollouts (default: config).
@@ -416,6 +417,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     _check_int("rollout_checkpoint", rollout_checkpoint, 0)
     _check_int("restarts", restarts, 1)
     _check_int("chunk", chunk, 1)
+    _check_int("requirements_from", requirements_from, 0)
     if stages is None:
         _check_int("iterations", iterations, 1)
         stages = ((config, iterations),)
@@ -467,10 +469,10 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                                risk=risk, reqs=reqs, q=float(quantile), rho=float(rho), fields=metric_fields)
     val_reduce = functools.partial(_val_reduce, objective=objective, risk=risk, reqs=reqs, q=float(quantile))
 
-    def train_step(stage, z, opt_state, lam, scale):
+    def train_step(stage, z, opt_state, lam, scale, on):
         gains_r = _gains_of(z, transforms=static_tr)
         terms, jac = jac_maps[stage](tr_lay.gains(gains_r), tr_lay.plants, tr_lay.keys)
-        return update(z, opt_state, lam, scale, _split(terms, R, tr_lay.B), _split(jac, R, tr_lay.B))
+        return update(z, opt_state, lam, scale, on, _split(terms, R, tr_lay.B), _split(jac, R, tr_lay.B))
 
     def val_eval(z):
         terms = val_map(va_lay.gains(_gains_of(z, transforms=static_tr)), va_lay.plants, va_lay.keys)
@@ -519,7 +521,9 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
             gains_k = _gains_lists(jax.vmap(lambda zz: from_unconstrained(zz, transforms))(z))
             lam = jnp.asarray(state["lam"], jnp.float64).reshape(R, m)
             scale = jnp.asarray(state["scale"], jnp.float64)
-            z_new, opt_new, loss, c_tr, gnorm, ndiv = train_step(stage_of[k], z, opt_state, lam, scale)
+            on = k >= requirements_from
+            z_new, opt_new, loss, c_tr, gnorm, ndiv = train_step(stage_of[k], z, opt_state, lam, scale,
+                                                                 jnp.asarray(float(on)))
             v_loss, v_c, v_div = [math.nan] * R, np.full((R, m), np.nan), [-1] * R
             if k % validate_every == 0:
                 v_loss, v_c, v_div = val_eval(z)
@@ -546,7 +550,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                     state["rejected"] += 1
             if not math.isnan(v_loss[0]):
                 lam_h = np.asarray(state["lam"]).reshape(R, m)  # multipliers move only where the iterate was kept
-                state["lam"] = np.where(accept[:, None], update_multiplier(lam_h, v_c, rho), lam_h).tolist()
+                state["lam"] = np.where(accept[:, None] & on, update_multiplier(lam_h, v_c, rho), lam_h).tolist()
                 improved = False
                 for r in range(R):
                     worst_c = float(np.max(v_c[r])) if m else -math.inf
@@ -555,7 +559,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                         state.update(best_key=key, best_val=v_loss[r], best_iter=k, best_restart=r,
                                      best={n: gains_k[n][r] for n in fields}, best_c=v_c[r].tolist())
                         improved = True
-                if improved:
+                if improved or k < requirements_from:  # patience counts once the requirements act
                     state["since"] = 0
                 else:
                     state["since"] += 1

@@ -32,7 +32,7 @@ DEFAULTS = dict(
     final_horizon=None, final_iterations=0, settle=0.05, chatter_weight=0.1, lr=0.1, patience=40,
     risk="mean", require=(), require_quantile=0.99, restarts=1, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=1,
-    penalty=1.0,
+    penalty=1.0, require_start=0.5,
 )
 EXIT_INFEASIBLE = 3
 
@@ -117,7 +117,8 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), d
         grad_quantizer ('noise': the quantiser's additive-noise model in gradient passes; 'round': the
         true quantiser with a straight-through derivative, as before issue 12), validate_every (iterations
         between validations on the full run; patience counts validations), penalty (rho of the
-        augmented Lagrangian).
+        augmented Lagrangian), require_start (fraction of the iterations run on the risk alone
+        before the requirements act, so they start from that optimum).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
@@ -189,7 +190,7 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), d
                    risk=risk, requirements=reqs, quantile=o["require_quantile"], restarts=o["restarts"],
                    spread=o["spread"], devices=n_dev, time_budget=o["budget"],
                    smooth_quantizer=o["grad_quantizer"] == "noise", validate_every=o["validate_every"],
-                   rho=o["penalty"])
+                   rho=o["penalty"], requirements_from=int(o["require_start"] * o["iterations"]) if reqs else 0)
     t_tune = time.perf_counter() - t0
     h = res.history
     say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {t_tune:.0f} s; best validation risk "
@@ -331,6 +332,8 @@ def _check(o: dict) -> None:
         raise ValueError(f"--settle = {o['settle']!r} must be >= 0 and shorter than --horizon = {o['horizon']!r} [s]")
     if o["grad_quantizer"] not in ("noise", "round"):
         raise ValueError(f"--grad-quantizer = {o['grad_quantizer']!r} is unknown (allowed: noise, round)")
+    if not (isinstance(o["require_start"], (int, float)) and 0 <= o["require_start"] < 1):
+        raise ValueError(f"--require-start = {o['require_start']!r} must be in [0, 1)")
     if not (0 < o["require_quantile"] <= 1):
         raise ValueError(f"--require-quantile = {o['require_quantile']!r} must be in (0, 1]")
     if o["devices"] != "auto" and not (str(o["devices"]).isdigit() and int(o["devices"]) >= 1):

@@ -40,6 +40,8 @@ def register(sub):
                    help="requirement per realization: rms, max_error [m], max_voltage [V], chatter [V]; repeatable")
     p.add_argument("--require-quantile", type=float, default=d["require_quantile"], metavar="Q",
                    help="fraction of plants on which each requirement must hold (default %(default)s)")
+    p.add_argument("--require-start", type=float, default=d["require_start"], metavar="F",
+                   help="fraction of --iterations run on the risk alone before the requirements act (default %(default)s)")
     p.add_argument("--penalty", type=float, default=d["penalty"], metavar="RHO",
                    help="augmented-Lagrangian penalty of the requirements (default %(default)s)")
     p.add_argument("--restarts", type=int, default=d["restarts"], metavar="N",
@@ -109,7 +111,8 @@ def run(args) -> int:
                    chatter_weight=args.chatter_weight, lr=args.lr, patience=args.patience, risk=args.risk,
                    require=tuple(args.require), require_quantile=args.require_quantile, restarts=args.restarts,
                    devices=args.devices, seed=args.seed, test_seed=args.test_seed, budget=args.budget,
-                   grad_quantizer=args.grad_quantizer, validate_every=args.validate_every, penalty=args.penalty)
+                   grad_quantizer=args.grad_quantizer, validate_every=args.validate_every, penalty=args.penalty,
+                   require_start=args.require_start)
     from tuning.job import _check, check_freeze
     check_freeze(freeze)
     from tuning.risk import parse_requirement, parse_risk
