@@ -131,7 +131,7 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), d
     o = {**DEFAULTS, **options}
     risk = parse_risk(o["risk"])
     reqs = tuple(parse_requirement(r) for r in o["require"])
-    _check(o)
+    check_options(o)
     parallel.request_cpu_devices(o["devices"])
     say = log or (lambda *_: None)
 
@@ -305,7 +305,8 @@ def _floats(gains) -> dict:
     return {k: float(v) for k, v in gains._asdict().items()}
 
 
-def _check(o: dict) -> None:
+def check_options(o: dict) -> None:
+    """ValueError (one line, naming the option as on the command line) for the first bad value of o (DEFAULTS keys)."""
     def integer(name, low):
         v = o[name]
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:

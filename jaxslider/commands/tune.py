@@ -113,13 +113,13 @@ def run(args) -> int:
                    devices=args.devices, seed=args.seed, test_seed=args.test_seed, budget=args.budget,
                    grad_quantizer=args.grad_quantizer, validate_every=args.validate_every, penalty=args.penalty,
                    require_start=args.require_start)
-    from tuning.job import _check, check_freeze
+    from tuning.job import check_freeze, check_options
     check_freeze(freeze)
     from tuning.risk import parse_requirement, parse_risk
     parse_risk(args.risk)
     for r in args.require:
         parse_requirement(r)
-    _check({**DEFAULTS, **options})
+    check_options({**DEFAULTS, **options})
     multi = (args.coordinator, args.num_processes, args.process_id)
     if any(v is not None for v in multi) and not all(v is not None for v in multi):
         raise ValueError("multi-host needs all of --coordinator, --num-processes and --process-id")
