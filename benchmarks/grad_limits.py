@@ -46,7 +46,7 @@ def child(args) -> dict:
     import jax
     import jax.numpy as jnp
     P = importlib.import_module("jaxslider.plant")
-    S = importlib.import_module("jaxslider.simulate")
+    S = importlib.import_module("jaxslider.loop")
     C = importlib.import_module("jaxslider.controller")
     parts = args.variant.split("+")
     block = 100

@@ -17,7 +17,7 @@ from .gains import Gains, make_gains  # noqa: E402
 from .plant import PlantParams  # noqa: E402
 from .presets import get_preset  # noqa: E402
 from .reference import Reference  # noqa: E402
-from .simulate import RolloutError, SimConfig, Trajectory, rollout, simulate  # noqa: E402
+from .loop import RolloutError, SimConfig, Trajectory, rollout, simulate  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = ["ControllerConfig", "Gains", "make_gains", "PlantParams", "get_preset", "Reference",

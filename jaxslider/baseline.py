@@ -1,6 +1,6 @@
 """A conventional baseline: PID with acceleration (nominal-model) feedforward.
 
-Same interface as `controller.py` (``SimConfig(law='pid')`` selects it; see `simulate.control_law`):
+Same interface as `controller.py` (``SimConfig(law='pid')`` selects it; see `loop.control_law`):
 
     state, out = pid_step(gains, consts, cfg, state, y_meas, ref)
 
@@ -150,4 +150,4 @@ def pid_step(gains: PIDGains, consts: Constants, cfg: ControllerConfig, state: P
     return new, out
 
 
-LAW = (pid_init, pid_constants, pid_step)  # see simulate.control_law
+LAW = (pid_init, pid_constants, pid_step)  # see loop.control_law

@@ -118,7 +118,7 @@ def paper_setup(duration: float):
 def bench_rollout(s: Settings) -> dict:
     import jax
 
-    from .simulate import rollout
+    from .loop import rollout
     gains, plant, cfg = paper_setup(s.rollout_duration)
     key = jax.random.PRNGKey(0)
     run, compile_s = _compile(lambda g, p, k: rollout(g, p, cfg, k), gains, plant, key)
@@ -137,7 +137,7 @@ def mc_rows(duration: float, batches, repeat: int) -> list:
     from jax.sharding import PartitionSpec as P
 
     from .robustness import make_mesh
-    from .simulate import rollout
+    from .loop import rollout
     from .uncertainty import default_spec, sample_plants
     gains, plant, cfg = paper_setup(duration)
     n_dev = len(jax.devices())
@@ -253,7 +253,7 @@ class NumpyPlant:
 
 def numpy_closed_loop(ctrl, plant: NumpyPlant, cfg, n: int, noise) -> np.ndarray:
     """n periods of sensor -> realtime controller -> delay line -> driver clip -> RK4 plant
-    (simulate.make_step, period by period). Returns the true positions y (n,)."""
+    (loop.make_step, period by period). Returns the true positions y (n,)."""
     dt = cfg.controller.dt
     delay = int(plant.p["delay"])
     u_max = plant.p["u_max"]
@@ -313,7 +313,7 @@ def float32_child(duration: float, repeat: int, out_path: str) -> dict:
     import jax.numpy as jnp
 
     from .presets import get_preset
-    from .simulate import rollout
+    from .loop import rollout
     gains, plant, cfg = get_preset("paper")
     cfg = dataclasses.replace(cfg, duration=duration)
     gains, plant = (type(t)(*(jnp.asarray(a, jnp.float32) for a in t)) for t in (gains, plant))

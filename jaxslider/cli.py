@@ -67,7 +67,7 @@ def main(argv=None) -> int:
         if extra:  # said by the verb's parser, so the message names the verb
             parser.verbs[args.verb].error(f"unrecognized arguments: {' '.join(extra)}")
         label = f"jaxslider {args.verb}"
-        from .simulate import RolloutError
+        from .loop import RolloutError
         try:
             return int(args.func(args) or 0)
         except BrokenPipeError:

@@ -354,4 +354,4 @@ def controller_step(gains: Gains, consts: Constants, cfg: ControllerConfig,
     return new, out
 
 
-LAW = (controller_init, controller_constants, controller_step)  # see simulate.control_law
+LAW = (controller_init, controller_constants, controller_step)  # see loop.control_law

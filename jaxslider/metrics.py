@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .simulate import Trajectory
+from .loop import Trajectory
 
 
 def summary(traj: Trajectory, skip: int = 1) -> dict:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .simulate import Trajectory
+from .loop import Trajectory
 
 
 def figure5(with_comp: Trajectory, without_comp: Trajectory, path=None, title: str = ""):

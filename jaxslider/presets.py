@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from .controller import ControllerConfig
 from .gains import PAPER_GAINS, Gains, make_gains
 from .plant import MU0_LITERAL, PlantParams, w_scale_calibrated, w_scale_literal
-from .simulate import SimConfig
+from .loop import SimConfig
 
 # Table 1 plant (PAPER-NOTES 8).
 TABLE1 = dict(m=0.0755, c=0.105, k=2.5, R=17.5, L=27.5e-3, a_hat=31.7, b_hat=12.0, k_hat=100.0,

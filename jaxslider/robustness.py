@@ -35,7 +35,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from .plant import PlantParams
-from .simulate import SimConfig, rollout
+from .loop import SimConfig, rollout
 
 METRICS = ("tracking_rms", "max_abs_error", "max_abs_voltage")
 QUANTILES = (("mean", None), ("p50", 50.0), ("p95", 95.0), ("p99", 99.0), ("max", 100.0))

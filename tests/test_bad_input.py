@@ -17,7 +17,7 @@ import pytest
 from jaxslider import cli
 from jaxslider.controller import ControllerConfig
 from jaxslider.kernel import ShapeConfig
-from jaxslider.simulate import SimConfig
+from jaxslider.loop import SimConfig
 
 DUR = ["--duration", "0.05"]
 
@@ -105,8 +105,7 @@ def test_3_too_many_periods_is_refused(tmp_path, capsys):
 
 
 def test_3_run_size_is_checked_before_allocating(tmp_path, capsys, monkeypatch):
-    import sys
-    sim = sys.modules["jaxslider.simulate"]  # the module (jaxslider.simulate is also the function)
+    import jaxslider.loop as sim
     monkeypatch.setattr(sim, "memory_limit", lambda: 2**30)  # 1 GiB, whatever this machine has
     # 5e6 periods x 2 runs x 21 signals x 8 bytes = 1.56 GiB
     line = refused(capsys, ["simulate", *DUR, "--dt", "1e-8", "--out", tmp_path / "x.npz"], "5000000 periods",

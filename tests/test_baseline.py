@@ -11,7 +11,7 @@ from jaxslider.baseline import (LAW, PID_DEFAULT_GAINS, PID_DESIGN_POLES, PID_SP
                                 pid_gains_from_poles, read_pid_gains)
 from jaxslider.presets import get_preset
 from jaxslider.reference import Reference
-from jaxslider.simulate import control_law, rollout
+from jaxslider.loop import control_law, rollout
 
 _jit_rollout = jax.jit(rollout, static_argnames="config")
 

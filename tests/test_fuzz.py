@@ -146,9 +146,8 @@ def test_set_values_are_refused_in_one_line_or_reach_the_run(name, value):
 
 
 def _sim_setting_valid(field: str, raw: str) -> bool:
-    """The documented ranges of the run settings (an oracle independent of simulate.py's checks)."""
-    import jaxslider.simulate  # noqa: F401
-    sim = sys.modules["jaxslider.simulate"]
+    """The documented ranges of the run settings (an oracle independent of loop.py's checks)."""
+    import jaxslider.loop as sim
     bounds = {"n_substeps": (1, sim.MAX_SUBSTEPS), "max_delay": (0, sim.MAX_DELAY), "unroll": (1, sim.MAX_UNROLL)}
     if field in bounds:
         lo, hi = bounds[field]

@@ -1,4 +1,4 @@
-"""The closed loop (jaxslider/simulate.py, presets.py) against the error dynamics the design
+"""The closed loop (jaxslider/loop.py, presets.py) against the error dynamics the design
 prescribes (python-control and closed forms), the paper's claims, and NaN reporting."""
 import dataclasses
 import functools
@@ -14,7 +14,7 @@ import pytest
 import jaxslider  # noqa: F401  (enables float64)
 from jaxslider import presets
 from jaxslider.reference import Reference
-from jaxslider.simulate import RolloutError, Trajectory, _rollout_jit, first_nonfinite, simulate
+from jaxslider.loop import RolloutError, Trajectory, _rollout_jit, first_nonfinite, simulate
 
 Y0 = 1e-5  # initial offset [m]
 DTS = (1e-4, 5e-5, 2.5e-5)
@@ -189,3 +189,17 @@ def test_divergence_is_reported_with_signal_and_time():
     bad = _own_first_nonfinite(tr)
     assert bad is not None and bad[0] < cfg.n_periods
     _assert_reported(setup, tr)
+
+
+def test_the_loop_module_and_the_simulate_function_are_both_reachable():
+    """Issue 14 item 7: the module was `jaxslider/simulate.py`, shadowed by the function that the
+    package exports under the same name, so `import jaxslider.simulate` gave the function."""
+    import importlib
+    import types
+
+    import jaxslider
+    loop = importlib.import_module("jaxslider.loop")
+    assert isinstance(loop, types.ModuleType) and loop.simulate is jaxslider.simulate
+    assert callable(jaxslider.simulate) and not isinstance(jaxslider.simulate, types.ModuleType)
+    for name in ("rollout", "SimConfig", "Trajectory", "RolloutError"):
+        assert getattr(jaxslider, name) is getattr(loop, name)

@@ -16,7 +16,7 @@ from jaxslider.metrics import summary
 from jaxslider.presets import get_preset
 from jaxslider.robustness import (Configuration, StudyConfig, bin_edges, error_codes, histogram_quantiles,
                                   noise_keys, run_configuration, run_study, strip_timings, study_keys)
-from jaxslider.simulate import rollout
+from jaxslider.loop import rollout
 from jaxslider.uncertainty import DEFAULT_SPECS, parse_spec, stack_plants
 
 ARGS = ["robustness", "--preset", "realistic", "--duration", "0.02", "--realizations", "7", "--chunk", "3",

@@ -19,7 +19,7 @@ from jaxslider.controller import ShapeConfig
 from jaxslider.gains import GAIN_SPECS, Gains
 from jaxslider.presets import with_controller
 from jaxslider.ranges import Range
-from jaxslider.simulate import rollout
+from jaxslider.loop import rollout
 from tuning.autotune import (BOUND_MARGIN, CHECKPOINT_FILE, autotune, effective_range, from_unconstrained,
                              make_transform, make_transforms, to_unconstrained)
 from tuning.objective import Objective, batch_loss, loss_and_grad

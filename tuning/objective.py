@@ -44,7 +44,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxslider.simulate import SimConfig, Trajectory, rollout
+from jaxslider.loop import SimConfig, Trajectory, rollout
 
 from .realizations import Realizations
 

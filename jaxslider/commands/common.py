@@ -14,7 +14,7 @@ from ..gains import Gains, replace_gain
 from ..kernel import ShapeConfig
 from ..plant import PLANT_SPECS, PlantParams
 from ..presets import PRESETS, Preset, get_preset
-from ..simulate import SimConfig
+from ..loop import SimConfig
 
 
 def add_setup_args(p: argparse.ArgumentParser, default_preset: str = "paper") -> None:

@@ -199,7 +199,7 @@ def run(args) -> int:
         raise _Error(f"--devices {args.devices}: a multi-host run must use every device ({len(jax.devices())} "
                      f"over {jax.process_count()} processes)")
     configs = _configurations(args, preset, names)
-    from ..simulate import check_run_size
+    from ..loop import check_run_size
     in_flight = max(2, min(args.chunk, -(-args.realizations // args.devices))) * args.devices
     for c in configs:  # one compiled call holds chunk x devices rollouts of one configuration
         check_run_size(c.config, in_flight, f"configuration {c.name}", fewer="a smaller --chunk")

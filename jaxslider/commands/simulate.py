@@ -9,7 +9,7 @@ import numpy as np
 from .common import add_setup_args, check_distinct_outputs, check_output, setup_from_args
 from ..atomic import atomic_write_many
 from ..metrics import summary
-from ..simulate import check_run_size, simulate
+from ..loop import check_run_size, simulate
 
 
 def register(sub):

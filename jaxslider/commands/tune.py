@@ -158,7 +158,7 @@ def run(args) -> int:
     print(rep.text)
     t = rep.report["tuning"]
     if t["validation_diverged"] == t["validation_realizations"]:
-        from ..simulate import RolloutError
+        from ..loop import RolloutError
         raise RolloutError(f"every validation realization diverged with every gains tried; nothing written to "
                            f"{args.out} (start from gains that are stable: jaxslider simulate --preset {args.preset})")
     rep.save(args.out, plot=args.plot, report=args.report)
