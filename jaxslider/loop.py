@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .controller import ControllerConfig, ControllerState
+from .controller import FORCE_TO_VOLTAGE, ControllerConfig, ControllerState
 from .gains import Gains
 from .plant import PlantParams, measure, rk4_period
 from .reference import Reference
@@ -84,10 +84,24 @@ def validate_sim_config(cfg: "SimConfig") -> None:
         raise ValueError(f"sim.force_actuator = {cfg.force_actuator!r} must be true or false")
     if not isinstance(cfg.law, str) or cfg.law not in LAWS:
         raise ValueError(f"law = {cfg.law!r} is unknown (allowed: {', '.join(LAWS)})")
+    _check_actuator(cfg.force_actuator, cfg.controller.force_to_voltage)
     periods = cfg.duration / cfg.controller.dt
     if not periods <= MAX_PERIODS:  # also inf
-        raise ValueError(f"duration {cfg.duration:g} s at dt {cfg.controller.dt:g} s is {periods:.3g} control "
+        raise ValueError(f"duration {cfg.duration:g} s at controller.dt {cfg.controller.dt:g} s is {periods:.3g} control "
                          f"periods, more than a run can hold ({MAX_PERIODS}); lengthen dt or shorten the duration")
+
+
+def _check_actuator(force_actuator: bool, force_to_voltage: str) -> None:
+    """The controller's output must be what the plant takes (issue 14 item 5): a voltage-driven
+    plant needs a force-to-voltage conversion, an ideal force actuator needs none."""
+    if not force_actuator and force_to_voltage == "none":
+        raise ValueError("controller.force_to_voltage = 'none' would apply the command force [N] as the coil "
+                         "voltage [V] of this voltage-driven plant (sim.force_actuator = false); allowed here: "
+                         f"{', '.join(m for m in FORCE_TO_VOLTAGE if m != 'none')}")
+    if force_actuator and force_to_voltage != "none":
+        raise ValueError(f"controller.force_to_voltage = '{force_to_voltage}' converts to a voltage that drives "
+                         "nothing: the plant is an ideal force actuator (sim.force_actuator = true, as in the "
+                         "nominal preset); allowed here: none")
 
 
 def memory_limit() -> int:

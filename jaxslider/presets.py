@@ -75,13 +75,17 @@ REALISTIC_PLANT = dict(
     m=0.0755 * 1.03, c=0.105 * 1.2, R=17.5 * 1.04, L=27.5e-3 * 0.95, a_hat=31.7 * 0.98, b_hat=12.0 * 1.05,
     k_hat=100.0 * 1.02, ripple_amp=2e-4, ripple_pitch=5e-3, ripple_phase=0.3, coulomb=5e-5, coulomb_v=1e-4,
     u_max=10.0, noise_std=2e-9, quantum=1e-9, delay=1.0)
-REALISTIC_W_SCALE_ERROR = 1.2
+# The magnetic spring's stiffness dW'/dy(0) is 20 % above the nominal k. The scale is calibrated
+# against the perturbed a_hat, b_hat, k_hat: the bracket's slope at 0 is a difference of two large
+# terms, so scaling the nominal calibration by 1.2 instead gave +70 % (4.24 N/m; issue 14 item 1).
+REALISTIC_STIFFNESS_ERROR = 1.2
 
 
 def realistic() -> Preset:
-    p = plant_params(**REALISTIC_PLANT)
-    p = p._replace(w_scale=p.w_scale * REALISTIC_W_SCALE_ERROR)
-    return Preset(make_gains(**PAPER_GAINS), p, SimConfig(max_delay=1))
+    t = REALISTIC_PLANT
+    w = w_scale_calibrated(REALISTIC_STIFFNESS_ERROR * MAGNETIC_STIFFNESS, t["a_hat"], t["b_hat"], t["k_hat"],
+                           TABLE1["l_y"])
+    return Preset(make_gains(**PAPER_GAINS), plant_params(**REALISTIC_PLANT, w_scale=w), SimConfig(max_delay=1))
 
 
 PRESETS = {"paper": paper, "nominal": nominal, "realistic": realistic}

@@ -419,3 +419,25 @@ def test_18_atomic_write_many_puts_back_what_it_replaced(tmp_path, monkeypatch):
         atomic.atomic_write_many([(a, lambda f: f.write("new a"), False), (b, lambda f: f.write("new b"), False)])
     assert a.read_text() == "old a" and not b.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]  # no temporary or backup left
+
+
+# Issue 14 item 5: the controller's output must be what the plant takes -------------------------
+@pytest.mark.parametrize("preset,mode,plant_takes", [("realistic", "none", "voltage-driven"),
+                                                    ("paper", "none", "voltage-driven"),
+                                                    ("nominal", "deadbeat", "ideal force actuator"),
+                                                    ("nominal", "static", "ideal force actuator")])
+def test_mismatched_actuator_settings_are_refused_everywhere(tmp_path, capsys, preset, mode, plant_takes):
+    """On main 'none' on a voltage plant applied newtons as volts, and 'deadbeat' on the nominal
+    force actuator scored a voltage that drives nothing; both ran silently."""
+    refused(capsys, ["simulate", "--preset", preset, *DUR, "--set", f"controller.force_to_voltage={mode}",
+                     "--out", tmp_path / "x.npz"], "controller.force_to_voltage", plant_takes, folder=tmp_path)
+    other = "paper" if preset == "nominal" else "nominal"  # a gains file written for the other plant
+    assert cli.main(["gains", "--preset", other, "--out", str(tmp_path / "g.json")]) == 0
+    for verb, out in (("simulate", "x.npz"), ("robustness", "r.json"), ("tune", "t.json")):
+        extra = ["--realizations", "2"] if verb == "robustness" else ["--iterations", "1"] if verb == "tune" else []
+        refused(capsys, [verb, "--preset", preset, *DUR, "--gains", tmp_path / "g.json", *extra,
+                         "--out", tmp_path / out], "g.json", "controller.force_to_voltage", folder=tmp_path)
+    from jaxslider import get_preset
+    cfg = get_preset(preset).config
+    with pytest.raises(ValueError, match=f"controller.force_to_voltage = '{mode}'.*{plant_takes}"):
+        dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, force_to_voltage=mode))

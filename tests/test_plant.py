@@ -123,6 +123,16 @@ def test_calibrated_magnetic_stiffness():
     assert presets.MAGNETIC_STIFFNESS == 2.5  # Table 1 k, which the nominal f0 uses
 
 
+def test_realistic_magnetic_stiffness_is_the_documented_plus_20_percent():
+    """docs/model.md, realistic: W' stiffness +20 % over the nominal k = 2.5 N/m (issue 14 item 1:
+    it was 4.24 N/m, +70 %, the nominal calibration scaled by 1.2 but evaluated with the perturbed
+    a_hat, b_hat, k_hat)."""
+    p = presets.realistic().plant
+    k = _fd(lambda y: float(flux_and_magnetic_force(p, jnp.asarray(y))[1]))
+    assert k == pytest.approx(1.2 * 2.5, rel=1e-6)
+    assert float(p.a_hat) == pytest.approx(31.7 * 0.98) and float(p.b_hat) == pytest.approx(12.0 * 1.05)
+
+
 def test_literal_magnetic_stiffness():
     # Eq. 9 as printed with Table 1 (PAPER-NOTES 2, 8), computed here from the raw numbers.
     Lx, Lz, ly, mu0, muf = 0.01, 0.05, 0.05, 4 * math.pi * 1e-5, 6.3e-3

@@ -181,13 +181,13 @@ def setup_from_args(args) -> Preset:
         gf = read_gains_file(args.gains)
         d = getattr(args, "duration", None)
         duration = {"duration": d} if d is not None and math.isfinite(d) and d > 0 else {}
-        try:  # the file's dt with this run's duration (a period count too large names the file)
+        try:  # the file's settings with this run's plant and duration (the message names the file)
             config = dataclasses.replace(preset.config, controller=gf.controller, reference=gf.reference, **duration)
         except ValueError as exc:
-            raise ValueError(f"{args.gains}: controller.dt: {exc}") from None
+            raise ValueError(f"{args.gains}: {exc}") from None
         preset = preset._replace(gains=gf.gains, config=config)
     if getattr(args, "magnetics", None) == "literal":
-        # keep the preset's own error on W' (realistic: x1.2), rescaled to the literal Table 1 magnitude
+        # keep the preset's own error on W' (realistic: stiffness x1.2), rescaled to the literal Table 1 magnitude
         from ..presets import magnetic_w_scale
         ratio = magnetic_w_scale("literal") / magnetic_w_scale("calibrated")
         preset = preset._replace(plant=preset.plant._replace(w_scale=preset.plant.w_scale * ratio))

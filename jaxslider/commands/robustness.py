@@ -102,7 +102,7 @@ def _configurations(args, preset, names):
             try:
                 tuned_cfg = dataclasses.replace(cfg, controller=gf.controller)
             except ValueError as exc:  # e.g. the file's dt makes too many periods of this run
-                raise _Error(f"{args.gains}: controller.dt: {exc}") from None
+                raise _Error(f"{args.gains}: {exc}") from None
             out.append(Configuration(name, f"{CONFIGURATIONS[name]} ({args.gains})", gf.gains, tuned_cfg))
         elif name == "nocomp":
             out.append(Configuration(name, CONFIGURATIONS[name], gains,
