@@ -72,7 +72,8 @@ class TuneReport(NamedTuple):
         """The tuning history figure (tuning.plots.plot_history); saved as PNG if path is given."""
         from .plots import plot_history
         return plot_history(self.result.history, path, free=list(self.result.free),
-                            title=f"jaxslider tune --preset {self.report['preset']}")
+                            title="jaxslider tune " + (f"--stage {self.report['stage_file']}" if self.report["stage_file"]
+                                                       else f"--preset {self.report['preset']}"))
 
     def save(self, out: str, plot: str | None = None, report: str | None = None) -> None:
         """Write the gains file (jaxslider.gains/1) and, if asked, the history PNG and the report JSON:
@@ -90,22 +91,29 @@ class TuneReport(NamedTuple):
         atomic_write_many(items)
 
 
-def setup(preset: str = "realistic", gains: str | None = None, overrides=(), seed: int = 0, duration=None, dt=None):
-    """(gains0, plant, config) of a preset, a gains file and NAME=VALUE overrides, validated as the CLI does."""
+def setup(preset: str = "realistic", gains: str | None = None, overrides=(), seed: int = 0, duration=None, dt=None,
+          stage: str | None = None):
+    """(gains0, plant, config) of a preset (or a stage file), a gains file and NAME=VALUE overrides,
+    validated as the CLI does."""
     from jaxslider.commands.common import setup_from_args
-    ns = argparse.Namespace(preset=preset, gains=gains, overrides=list(overrides), magnetics=None, duration=duration,
-                            dt=dt, y0=None, seed=seed)
-    return setup_from_args(ns)
+    return setup_from_args(_namespace(preset, stage, gains, overrides, seed, duration, dt))
 
 
-def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), duration: float | None = None,
+def _namespace(preset, stage, gains=None, overrides=(), seed=0, duration=None, dt=None):
+    return argparse.Namespace(preset=preset, stage=stage, gains=gains, overrides=list(overrides), magnetics=None,
+                              duration=duration, dt=dt, y0=None, seed=seed)
+
+
+def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | None = None, overrides=(), duration: float | None = None,
          dt: float | None = None, spec=None, sampling: str | None = None,
          freeze=None, bounds: dict | None = None, checkpoint_dir: str | None = None, resume: bool = False,
          progress: bool = True, log=print, setup_done=None, **options) -> TuneReport:
     """Tune a preset's (or a gains file's) gains; keyword `options` are `DEFAULTS`' names.
 
     Args:
-      preset: 'paper' | 'realistic' | 'nominal'; gains: a gains file to start from; overrides: NAME=VALUE
+      preset: 'paper' | 'realistic' | 'nominal'; stage: a stage file (jaxslider.stage/1) instead of the
+        preset (its plant and controller model, Table 1 gains; default spec the realistic one, about
+        the stage's values); gains: a gains file to start from; overrides: NAME=VALUE
         strings as `--set`; duration [s]: the evaluation run (validation, held out; default the
         preset's 2 s); dt [s]: the control period; spec: uncertainty spec (UncertaintySpec, dict or file path; default the
         preset's); sampling: 'random' | 'lhs' | 'sobol'.
@@ -143,13 +151,15 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), d
     from .realizations import TRAIN, VALIDATION, realization_set
 
     gains0, plant, cfg = (setup_done if setup_done is not None
-                          else setup(preset, gains, overrides, o["seed"], duration=duration, dt=dt))
+                          else setup(preset, gains, overrides, o["seed"], duration=duration, dt=dt, stage=stage))
+    from jaxslider.commands.common import default_spec_for, setup_label
+    where = setup_label(_namespace(preset, stage))
     if isinstance(spec, str):
         spec = uncertainty.load_spec(spec)
     elif isinstance(spec, dict):
         spec = uncertainty.parse_spec(spec)
     elif spec is None:
-        spec = uncertainty.default_spec(preset)
+        spec = default_spec_for(_namespace(preset, stage))
     check_freeze(freeze)
     freeze = default_frozen(cfg) if freeze is None else tuple(freeze)
     bnds = {**default_bounds(cfg), **(bounds or {})}
@@ -176,8 +186,8 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), d
         say(f"note: risk {risk} over {n_train} training realizations averages {risk.tail(n_train):.2g} of them "
             f"(as 'worst'); use at least {math.ceil(1.5 / (1 - risk.alpha))} realizations for a tail mean")
     free = [n for n in Gains._fields if n not in freeze]
-    say(f"preset {preset}: tuning {len(free)} gains (frozen: {', '.join(freeze) or 'none'}) on {n_train} training "
-        f"realizations of the {'given' if spec is not uncertainty.DEFAULT_SPECS.get(preset) else preset} uncertainty "
+    say(f"{where}: tuning {len(free)} gains (frozen: {', '.join(freeze) or 'none'}) on {n_train} training "
+        f"realizations of the {'given' if spec is not default_spec_for(_namespace(preset, stage)) else 'default'} uncertainty "
         f"spec (seed {o['seed']}), risk {risk}" + (f", requirements {', '.join(map(str, reqs))} at quantile "
                                                      f"{o['require_quantile']:g}" if reqs else "")
         + f"; {' then '.join(f'{k} iterations at {c.duration:g} s' for c, k in stages)}; selection on {n_val} "
@@ -209,7 +219,7 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), d
                                  held_out_fraction=after["fraction"] if held else None,
                                  before_fraction=held["requirements"][str(r)]["before"]["fraction"] if held else None,
                                  held_out_value=after["quantile_value"] if held else None))
-    report = dict(format="jaxslider.tune-report/1", preset=preset, seed=o["seed"], test_seed=test_seed,
+    report = dict(format="jaxslider.tune-report/1", preset=None if stage else preset, stage_file=stage, seed=o["seed"], test_seed=test_seed,
                   duration_s=cfg.duration, dt_s=cfg.controller.dt,
                   options={k: (list(v) if isinstance(v, tuple) else v) for k, v in o.items()}, risk=str(risk),
                   devices=n_dev, frozen=list(freeze),
@@ -221,14 +231,14 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), d
                               else n_val),
                   held_out=held, requirements=requirements, evaluation_seconds=t_eval,
                   gains={"before": _floats(gains0), "after": _floats(res.gains)})
-    note = (f"jaxslider tune: risk {risk}, {len(h.iteration)} iterations ({res.stopped}), best on validation at "
+    note = (f"jaxslider tune ({where}): risk {risk}, {len(h.iteration)} iterations ({res.stopped}), best on validation at "
             f"{res.best_iteration}; {n_train} training / {n_val} validation realizations, horizon {o['horizon']:g} s; "
             f"frozen: {', '.join(freeze) or 'none'}")
     if held:
         a = held["after"]["tracking_rms"]
         note += (f"; held-out tracking RMS mean {a['mean']:.3e} m, p95 {a['p95']:.3e} m over {n_test} realizations "
                  f"(robustness --seed {test_seed})")
-    provenance = {"preset": preset, "seed": int(o["seed"]), "note": note,
+    provenance = {"preset": None if stage else preset, "seed": int(o["seed"]), "note": note,
                   "tuning_losses": [float(x) for x in h.train_loss if math.isfinite(x)]}
     out = TuneReport(res.gains, cfg, res, report, "", provenance)
     return out._replace(text=format_report(out))

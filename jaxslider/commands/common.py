@@ -18,7 +18,12 @@ from ..loop import SimConfig
 
 
 def add_setup_args(p: argparse.ArgumentParser, default_preset: str = "paper") -> None:
-    p.add_argument("--preset", default=default_preset, choices=sorted(PRESETS), help="starting point (default %(default)s)")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--preset", default=default_preset, choices=sorted(PRESETS),
+                       help="starting point (default %(default)s)")
+    which.add_argument("--stage", metavar="FILE",
+                       help="stage file (jaxslider.stage/1, `jaxslider stage`) instead of a preset: its plant and "
+                            "the controller's nominal model, with Table 1 gains")
     p.add_argument("--gains", metavar="FILE", help="gains file (jaxslider.gains/1) to run instead of the preset's gains")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                    help="override a gain (K1=0), a plant parameter (plant.m=0.08), a controller setting "
@@ -173,9 +178,31 @@ def apply_overrides(preset: Preset, overrides: list[str]) -> Preset:
     return Preset(gains, plant, cfg)
 
 
+def base_setup(args) -> Preset:
+    """The preset, or the stage file's plant and controller model with Table 1 gains (`stage.stage_preset`)."""
+    if getattr(args, "stage", None):
+        from ..stage import read_stage_file, stage_preset
+        if getattr(args, "magnetics", None):
+            raise ValueError(f"--magnetics {args.magnetics}: a stage file sets W' itself (plant.w_scale in {args.stage})")
+        return stage_preset(read_stage_file(args.stage))
+    return get_preset(args.preset)
+
+
+def setup_label(args) -> str:
+    """'stage FILE' or 'preset NAME', for messages and reports."""
+    return f"stage {args.stage}" if getattr(args, "stage", None) else f"preset {args.preset}"
+
+
+def default_spec_for(args):
+    """The uncertainty spec a study or tuning uses without --spec: the preset's, or for a stage
+    file the realistic preset's (its relative entries scale about the stage's own values)."""
+    from ..uncertainty import REALISTIC_SPEC, default_spec
+    return REALISTIC_SPEC if getattr(args, "stage", None) else default_spec(args.preset)
+
+
 def setup_from_args(args) -> Preset:
     """The rollout an argument namespace describes, validated."""
-    preset = get_preset(args.preset)
+    preset = base_setup(args)
     if getattr(args, "gains", None):
         from ..gainsfile import read_gains_file  # the export issue's strict loader
         gf = read_gains_file(args.gains)

@@ -10,7 +10,7 @@ import os
 import sys
 import time
 
-from .common import add_setup_args, check_distinct_outputs, check_output, setup_from_args
+from .common import add_setup_args, check_distinct_outputs, check_output, default_spec_for, setup_from_args, setup_label
 
 CONFIGURATIONS = {
     "paper": "Table 1 gains, the preset's controller",
@@ -182,13 +182,13 @@ def run(args) -> int:
 
     from ..atomic import atomic_write_many
     from ..robustness import StudyConfig, run_study, study_keys
-    from ..uncertainty import default_spec, load_spec, sample_values
+    from ..uncertainty import load_spec, sample_values
 
     names = _parse_compare(args)
     base_args = copy.copy(args)
     base_args.gains = None  # 'paper' keeps the preset's gains; 'tuned' reads the file itself
     preset = setup_from_args(base_args)
-    spec = load_spec(args.spec) if args.spec else default_spec(args.preset)
+    spec = load_spec(args.spec) if args.spec else default_spec_for(args)
     if args.devices == "auto":
         args.devices = len(jax.devices())
     if args.devices > len(jax.devices()):
@@ -212,14 +212,14 @@ def run(args) -> int:
     log = (lambda s: print(s, file=sys.stderr)) if main else None
     cfg = preset.config
     if main:
-        print(f"robustness: preset {args.preset}, {args.realizations} realizations x {len(configs)} configurations, "
+        print(f"robustness: {setup_label(args)}, {args.realizations} realizations x {len(configs)} configurations, "
               f"{cfg.duration:g} s at {cfg.controller.dt:g} s, {args.devices} device(s), chunk {args.chunk}",
               file=sys.stderr)
     t0 = time.perf_counter()
     report, raw = run_study(configs, preset.plant, spec, args.realizations, args.seed, study=study, chunk=args.chunk,
                             n_devices=args.devices, method=args.sampling, progress=main and not args.no_progress,
                             log=log, sampled=sampled)
-    report = {"preset": args.preset, "overrides": list(args.overrides), "gains_file": args.gains,
+    report = {"preset": None if args.stage else args.preset, "stage_file": args.stage, "overrides": list(args.overrides), "gains_file": args.gains,
               "spec_file": args.spec, **report}
     report = _finite_or_none(report)
     if not main:
@@ -235,7 +235,7 @@ def run(args) -> int:
     if args.plot:
         from ..robustness_plots import figure
         plotted, note = _plottable(report)
-        title = f"jaxslider robustness --preset {args.preset}"
+        title = f"jaxslider robustness --{setup_label(args)}"
         draw = (lambda f: figure(plotted, f, title=title)) if plotted["configurations"] else \
             (lambda f: _note_figure(f, title, note))
         writes.append((args.plot, draw, True))

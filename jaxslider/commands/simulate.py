@@ -6,7 +6,7 @@ import dataclasses
 import jax
 import numpy as np
 
-from .common import add_setup_args, check_distinct_outputs, check_output, setup_from_args
+from .common import add_setup_args, check_distinct_outputs, check_output, setup_from_args, setup_label
 from ..atomic import atomic_write_many
 from ..metrics import summary
 from ..loop import check_run_size, simulate
@@ -35,7 +35,7 @@ def run(args) -> int:
         c = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, compensation=comp))
         runs[comp] = simulate(gains, plant, c, key)
     primary = runs[not args.no_compensation]
-    print(f"preset {args.preset}: {cfg.n_periods} periods of {cfg.controller.dt:g} s, "
+    print(f"{setup_label(args)}: {cfg.n_periods} periods of {cfg.controller.dt:g} s, "
           f"surface {cfg.controller.surface}, differentiator {cfg.controller.differentiator}")
     print(f"{'run':<22}{'RMS |y-r| [m]':>15}{'max |y-r| [m]':>15}{'max |u| [V]':>13}")
     for comp in (True, False):
@@ -57,4 +57,4 @@ def run(args) -> int:
 
 def _save_fig(runs, args, f):
     from ..plotting import figure5
-    figure5(runs[True], runs[False], f, title=f"jaxslider simulate --preset {args.preset}")
+    figure5(runs[True], runs[False], f, title=f"jaxslider simulate --{setup_label(args)}")

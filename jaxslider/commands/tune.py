@@ -146,7 +146,7 @@ def run(args) -> int:
         print(f"checkpoints in {ckpt_dir} (resume with --resume {ckpt_dir})")
     from tuning.job import tune
     try:
-        rep = tune(args.preset, spec=spec, sampling=args.sampling, freeze=freeze, checkpoint_dir=ckpt_dir,
+        rep = tune(args.preset, stage=args.stage, spec=spec, sampling=args.sampling, freeze=freeze, checkpoint_dir=ckpt_dir,
                    resume=args.resume is not None, progress=not args.no_progress, setup_done=preset, log=say,
                    **options)
     except KeyboardInterrupt:
@@ -159,8 +159,9 @@ def run(args) -> int:
     t = rep.report["tuning"]
     if t["validation_diverged"] == t["validation_realizations"]:
         from ..loop import RolloutError
+        from .common import setup_label
         raise RolloutError(f"every validation realization diverged with every gains tried; nothing written to "
-                           f"{args.out} (start from gains that are stable: jaxslider simulate --preset {args.preset})")
+                           f"{args.out} (start from gains that are stable: jaxslider simulate --{setup_label(args)})")
     rep.save(args.out, plot=args.plot, report=args.report)
     print("wrote " + ", ".join(p for p in (args.out, args.plot, args.report) if p))
     unmet = [q for q in rep.report["requirements"] if not q["met"]]
