@@ -19,6 +19,8 @@ def register(sub):
                    help="save and report the run without uncertainty compensation as the primary run")
     p.add_argument("--out", metavar="FILE.npz", help="save the primary run's signals (SI units)")
     p.add_argument("--plot", metavar="FILE.png", help="draw Figure 5 (a)-(d)")
+    p.add_argument("--log-out", metavar="FILE", help="write the primary run as a log (jaxslider.log/1, .csv or .npz), "
+                                                      "the format the real loop writes")
     p.set_defaults(func=run)
 
 
@@ -26,7 +28,10 @@ def run(args) -> int:
     # every output checked before the run: a bad one leaves nothing written
     check_output("--out", args.out, ".npz")
     check_output("--plot", args.plot, ".png")
-    check_distinct_outputs(("--out", args.out), ("--plot", args.plot))
+    if args.log_out is not None and not args.log_out.endswith((".csv", ".npz")):
+        raise ValueError(f"--log-out {args.log_out}: must end in .csv or .npz")
+    check_output("--log-out", args.log_out)
+    check_distinct_outputs(("--out", args.out), ("--plot", args.plot), ("--log-out", args.log_out))
     gains, plant, cfg = setup_from_args(args)
     check_run_size(cfg, 2)  # with and without compensation
     key = jax.random.PRNGKey(args.seed)
@@ -49,10 +54,23 @@ def run(args) -> int:
         writes.append((args.out, lambda f: np.savez(f, **arrays), True))
     if args.plot is not None:
         writes.append((args.plot, lambda f: _save_fig(runs, args, f), True))
+    if args.log_out is not None:
+        writes.append(_log_write(args, primary, gains, plant, cfg))
     atomic_write_many(writes)
     for path, _, _ in writes:
         print(f"wrote {path}")
     return 0
+
+
+def _log_write(args, traj, gains, plant, cfg):
+    """(path, write, binary) of the primary run's log, checked before anything is written."""
+    from ..logs import file_sha256, log_from_trajectory, log_writer
+    from ..presets import Preset
+    from ..stage import stage_of
+    run_cfg = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, compensation=not args.no_compensation))
+    log = log_from_trajectory(traj, run_cfg, stage=stage_of(Preset(gains, plant, cfg), {"source": setup_label(args)}),
+                              gains_sha256=file_sha256(args.gains) if args.gains else None, seed=args.seed)
+    return (args.log_out, *log_writer(args.log_out, log))
 
 
 def _save_fig(runs, args, f):
