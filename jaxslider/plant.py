@@ -183,15 +183,18 @@ def _stage_bwd(force_actuator, res, ct):
 _stage.defvjp(_stage_fwd, _stage_bwd)
 
 
-def rk4_period(p: PlantParams, t0, x, u, dt, n_substeps: int, force_actuator: bool = False):
+def rk4_period(p: PlantParams, t0, x, u, dt, n_substeps: int, force_actuator: bool = False,
+               forward_mode: bool = False):
     """Integrate one control period [t0, t0 + dt] with u held, by n_substeps RK4 steps.
 
     x: (3,) state at t0; u: () held input; dt: () period [s]. Returns (3,) state at t0 + dt.
-    Reverse mode differentiates each stage by `_stage_bwd` (a custom_vjp: forward-mode jax.jvp of
-    a rollout is not available; nothing in the package uses it).
+    Reverse mode differentiates each stage by `_stage_bwd` (a custom_vjp, which forward mode cannot
+    go through); forward_mode=True integrates `derivatives` itself, for jax.jvp / jacfwd (the plant
+    identification, `identify.py`, has few parameters and many residuals). Same values either way.
     """
     h = dt / n_substeps
-    f = lambda t, x: _stage(p, t, x, u, force_actuator)
+    stage = derivatives if forward_mode else _stage
+    f = lambda t, x: stage(p, t, x, u, force_actuator)
     for j in range(n_substeps):  # static, unrolled: n_substeps is small
         t = t0 + j * h
         k1 = f(t, x)

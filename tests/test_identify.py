@@ -1,0 +1,133 @@
+"""Identification (jaxslider/identify.py, `jaxslider identify`; issue 15 item 4) against known truth:
+logs simulated by `jaxslider simulate --log-out` from stages far from the presets, with sensor noise,
+the quantiser and one period of delay, fitted from the realistic preset's values."""
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxslider import cli
+from jaxslider.identify import IdentifyConfig, _coords, _make_jacobian, applied_input, identify
+from jaxslider.logs import read_log
+from jaxslider.plant import rk4_period
+from jaxslider.presets import get_preset
+from jaxslider.stage import read_stage_file, stage_of
+
+from test_bad_input import refused
+
+# far from every preset: heavier payload, three times the air-film damping, a weaker magnet, a
+# softer magnetic spring, more ripple, 3 nm noise, 1 nm quantum, one period of delay
+TRUTH = ["plant.m=0.1", "plant.c=0.35", "plant.L=0.022", "plant.a_hat=27.5", "plant.w_scale=-1.5e-6",
+         "plant.ripple_amp=5e-4", "plant.noise_std=3e-9", "plant.quantum=1e-9", "plant.delay=1",
+         "controller.m=0.1"]  # m is known (weighed): the controller and the fit both use it
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory):
+    d = tmp_path_factory.mktemp("id")
+    assert cli.main(["stage", "--preset", "realistic", *sum((["--set", s] for s in TRUTH), []),
+                     "--out", str(d / "truth.json")]) == 0
+    assert cli.main(["simulate", "--stage", str(d / "truth.json"), "--duration", "0.5", "--seed", "11",
+                     "--log-out", str(d / "run.npz")]) == 0
+    assert cli.main(["stage", "--preset", "realistic", "--set", "plant.m=0.1", "--set", "plant.delay=1",
+                     "--out", str(d / "start.json")]) == 0
+    return d
+
+
+def test_rk4_forward_mode_form_is_the_same_integrator():
+    p = get_preset("realistic").plant
+    x = jnp.array([1e-3, 2e-3, 1e-2])
+    a = rk4_period(p, 0.1, x, 0.7, 1e-4, 4)
+    b = rk4_period(p, 0.1, x, 0.7, 1e-4, 4, forward_mode=True)
+    np.testing.assert_array_equal(a, b)
+    jax.jvp(lambda x: rk4_period(p, 0.1, x, 0.7, 1e-4, 4, forward_mode=True), (x,), (x,))  # forward mode goes through
+
+
+def test_residual_jacobian_matches_central_differences(experiment):
+    log = read_log(experiment / "run.npz")
+    start = read_stage_file(experiment / "start.json")
+    fit = ("c", "L", "a_hat", "w_scale", "ripple_amp")
+    coords = _coords(start.plant, fit)
+    normal, cost = _make_jacobian(start.plant, coords, log.dt, 4, False)
+    ua = applied_input(log.signals["u"], 1, 10.0)
+    idx = np.arange(100, 300)[None, :]
+    x0 = jnp.asarray([[log.signals["y_meas"][100], 0.0, 0.0]])
+    data = (x0, jnp.asarray(log.signals["t"][idx]), jnp.asarray(ua[idx]), jnp.asarray(log.signals["y_meas"][idx]), 1.0)
+    z, s = np.full(len(fit), 0.01), np.zeros((1, 3))
+    _, AtA, AtB, BtB, Atr, Btr, r = normal(z, s, *data)
+    # J^T r from the normal terms against -0.5 d(cost)/dz by central differences (cost = sum r^2)
+    for j in range(len(fit)):
+        h = 1e-6
+        e = np.zeros(len(fit))
+        e[j] = h
+        fd = -(float(cost(z + e, s, *data)[0]) - float(cost(z - e, s, *data)[0])) / (4 * h)
+        assert float(Atr[j]) == pytest.approx(fd, rel=1e-5), fit[j]
+    for a in range(3):
+        h = 1e-6
+        e = np.zeros((1, 3))
+        e[0, a] = h
+        fd = -(float(cost(z, s + e, *data)[0]) - float(cost(z, s - e, *data)[0])) / (4 * h)
+        assert float(Btr[0, a]) == pytest.approx(fd, rel=1e-5, abs=1e-9 * abs(fd) + 1e-12)
+
+
+def test_known_stage_is_recovered_within_three_standard_errors(experiment):
+    log = read_log(experiment / "run.npz")
+    truth = read_stage_file(experiment / "truth.json")
+    start = read_stage_file(experiment / "start.json")
+    fit = ("c", "L", "a_hat", "w_scale", "ripple_amp")
+    res = identify(log, start, fit, IdentifyConfig(segment=500, holdout=0.2))
+    for name in fit:
+        true, est, se = float(getattr(truth.plant, name)), res.estimates[name], res.std_errors[name]
+        start_err = abs(float(getattr(start.plant, name)) - true)
+        assert abs(est - true) <= 3 * se, (name, true, est, se)
+        assert 3 * se < 0.5 * start_err or start_err == 0, (name, se, start_err)  # and informative
+    r = res.report
+    assert r["noise_std_m"] == pytest.approx(3e-9, rel=0.1)  # the sensor's noise, from the residual
+    assert r["held_out"]["fit_percent"] >= 95 and r["held_out"]["residual_rms_m"] < 4e-9
+    # the fitted stage: estimates in the plant and in the controller's nominal model
+    assert float(res.stage.plant.L) == res.estimates["L"] and res.stage.nominal["L"] == res.estimates["L"]
+
+
+def test_inseparable_parameters_are_reported(experiment):
+    """y is exactly unchanged when m, c, W' and every force scale by a and R, L by 1/a (the current
+    scales by a): fitted together with every force, m and R are reported as not determined (infinite standard error),
+    with an infinite standard error."""
+    log = read_log(experiment / "run.npz")
+    fit = ("m", "c", "R", "L", "a_hat", "w_scale", "ripple_amp", "coulomb")  # every force of this stage
+    res = identify(log, read_stage_file(experiment / "start.json"), fit, IdentifyConfig(segment=500))
+    undetermined = [w for w in res.report["warnings"] if w.startswith("not determined")]
+    assert len(undetermined) == 1 and all(n in undetermined[0] for n in ("m", "R", "L", "w_scale"))
+    assert np.isinf(res.std_errors["m"]) and np.isinf(res.std_errors["R"])
+
+
+def test_cli_writes_stage_spec_and_report_that_tune_and_robustness_take(experiment, tmp_path, capsys):
+    out, spec, rep = tmp_path / "fitted.json", tmp_path / "spec.json", tmp_path / "rep.json"
+    assert cli.main(["identify", "--log", str(experiment / "run.npz"), "--stage", str(experiment / "start.json"),
+                     "--fit", "c,L,a_hat,w_scale,ripple_amp", "--out", str(out), "--spec-out", str(spec),
+                     "--report", str(rep)]) == 0
+    fitted = read_stage_file(out)
+    report = json.loads(rep.read_text())
+    assert float(fitted.plant.L) == report["estimates"]["L"] and not any("not determined" in w for w in report["warnings"])
+    s = json.loads(spec.read_text())
+    assert s["params"]["L"]["std"] == pytest.approx(report["std_errors"]["L"] / report["estimates"]["L"])
+    assert cli.main(["robustness", "--stage", str(out), "--spec", str(spec), "--realizations", "2", "--duration",
+                     "0.02", "--compare", "paper", "--no-progress", "--out", str(tmp_path / "r.json")]) == 0
+    capsys.readouterr()
+    base = ["identify", "--log", experiment / "run.npz", "--out", tmp_path / "x.json"]
+    refused(capsys, [*base, "--fit", "c,delay"], "fit", "'delay'", folder=tmp_path)
+    refused(capsys, [*base, "--fit", "c,c"], "fit", "twice", folder=tmp_path)
+    refused(capsys, [*base, "--segment", "10"], "segment", "[20, 100000]", folder=tmp_path)
+    refused(capsys, [*base, "--segment", "6000"], "fewer than one segment", folder=tmp_path)
+    refused(capsys, [*base, "--holdout", "1"], "holdout", folder=tmp_path)
+    refused(capsys, [*base, "--set", "controller.differentiator=filtered"], "not part of a stage", folder=tmp_path)
+    refused(capsys, ["identify", "--log", tmp_path / "absent.npz", "--out", tmp_path / "x.json"], "absent.npz",
+            folder=tmp_path)
+    refused(capsys, [*base[:-1], experiment / "run.npz"], "--out", folder=tmp_path)
+    force = tmp_path / "force.json"
+    assert cli.main(["stage", "--preset", "nominal", "--out", str(force)]) == 0
+    capsys.readouterr()
+    refused(capsys, [*base, "--stage", force, "--fit", "c"], "u is in V", "'force'", folder=tmp_path)
