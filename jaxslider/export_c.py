@@ -63,7 +63,7 @@ typedef struct {
     double y_star, v_star;                  /* ideal model (Eq. 3) [m, m/s] */
     double y_hat, v_hat;                    /* KLMS observer (Eq. 20) [m, m/s] */
     double w[JAXSLIDER_CTRL_N];             /* kernel weights [N] */
-    double sh_count, sh_mean[2], sh_m2, sh_m4, sh_sigma, sh_gamma; /* shape statistics (Sec. 5.3) */
+    double sh_count, sh_mean[2], sh_m2[2], sh_m4[2], sh_sigma, sh_gamma; /* shape statistics (Sec. 5.3), per component */
     double gfac, gfac_gamma;                /* cached g(gamma) (Eq. 16) and the gamma it is for */
     double diff_y[3], diff_e[3];            /* differentiators of y and of e = y - y* */
     double s_prev, f_q, df_q, i_model;      /* previous s, switching term (Eq. 37), nominal current */
@@ -123,6 +123,7 @@ SOURCE = """\
 #define ADAPT_GAMMA @ADAPT_GAMMA@
 #define PRIOR_COUNT @PRIOR_COUNT@
 #define MIN_RATE @MIN_RATE@
+#define COMPONENT_KURTOSIS @COMPONENT_KURTOSIS@ /* phi (Eq. 40): 1 mean of the components' M4/M2^2, 0 pooled */
 #define INV_GAMMA_LO @INV_GAMMA_LO@ /* 1 / gamma_max */
 #define INV_GAMMA_HI @INV_GAMMA_HI@ /* 1 / gamma_min */
 #define GFAC0 @GFAC0@ /* g(gamma0) */
@@ -283,8 +284,8 @@ void jaxslider_ctrl_init(jaxslider_ctrl_t *c)
     }
     c->sh_count = PRIOR_COUNT;
     c->sh_mean[0] = c->sh_mean[1] = 0.0;
-    c->sh_m2 = G_SIGMA * G_SIGMA;
-    c->sh_m4 = KURT0 * (c->sh_m2 * c->sh_m2);
+    c->sh_m2[0] = c->sh_m2[1] = G_SIGMA * G_SIGMA;
+    c->sh_m4[0] = c->sh_m4[1] = KURT0 * (c->sh_m2[0] * c->sh_m2[0]);
     c->sh_sigma = G_SIGMA;
     c->sh_gamma = G_GAMMA0;
     c->gfac = GFAC0;
@@ -329,7 +330,7 @@ double jaxslider_ctrl_step(jaxslider_ctrl_t *c, double y_meas)
     x0 = (y_meas - OFF_Y) / SCALE_Y;
     x1 = (v_meas - OFF_V) / SCALE_V;
     {
-        double count = c->sh_count + 1.0, rate = 1.0 / count, m0, m1, d0, d1, d0s, d1s, m2, m4;
+        double count = c->sh_count + 1.0, rate = 1.0 / count, m0, m1, d0, d1, d0s, d1s, m2_0, m2_1, m4_0, m4_1, m2;
         if (rate < MIN_RATE)
             rate = MIN_RATE;
         m0 = c->sh_mean[0] + rate * (x0 - c->sh_mean[0]);
@@ -338,12 +339,17 @@ double jaxslider_ctrl_step(jaxslider_ctrl_t *c, double y_meas)
         d1 = x1 - m1;
         d0s = d0 * d0;
         d1s = d1 * d1;
-        m2 = c->sh_m2 + rate * ((d0s + d1s) / 2 - c->sh_m2); /* Eq. 38-39 */
-        m4 = c->sh_m4 + rate * ((d0s * d0s + d1s * d1s) / 2 - c->sh_m4);
+        m2_0 = c->sh_m2[0] + rate * (d0s - c->sh_m2[0]); /* Eq. 38-39, per component */
+        m2_1 = c->sh_m2[1] + rate * (d1s - c->sh_m2[1]);
+        m4_0 = c->sh_m4[0] + rate * (d0s * d0s - c->sh_m4[0]);
+        m4_1 = c->sh_m4[1] + rate * (d1s * d1s - c->sh_m4[1]);
+        m2 = (m2_0 + m2_1) / 2;
         if (ADAPT_SIGMA)
             c->sh_sigma = sqrt(m2); /* Step 5 */
         if (ADAPT_GAMMA) {
-            double phi_k = m4 / (m2 * m2), g = c->sh_gamma; /* Eq. 40 */
+            double phi_k = COMPONENT_KURTOSIS ? (m4_0 / (m2_0 * m2_0) + m4_1 / (m2_1 * m2_1)) / 2
+                                              : ((m4_0 + m4_1) / 2) / (m2 * m2); /* Eq. 40 */
+            double g = c->sh_gamma;
             double inv_g = 1.0 / g + T * G_ETA_GAMMA * (phi_k - kurtosis(g)) / dkurtosis(g); /* Eq. 42 */
             if (inv_g < INV_GAMMA_LO) inv_g = INV_GAMMA_LO;
             if (inv_g > INV_GAMMA_HI) inv_g = INV_GAMMA_HI;
@@ -352,8 +358,10 @@ double jaxslider_ctrl_step(jaxslider_ctrl_t *c, double y_meas)
         c->sh_count = count;
         c->sh_mean[0] = m0;
         c->sh_mean[1] = m1;
-        c->sh_m2 = m2;
-        c->sh_m4 = m4;
+        c->sh_m2[0] = m2_0;
+        c->sh_m2[1] = m2_1;
+        c->sh_m4[0] = m4_0;
+        c->sh_m4[1] = m4_1;
     }
     sigma = c->sh_sigma;
     gamma = c->sh_gamma;
@@ -473,6 +481,7 @@ def c_sources(obj: dict, source: str = "") -> dict[str, str]:
                OFF_Y=_c(ctl.offset[0]), OFF_V=_c(ctl.offset[1]), SCALE_Y=_c(ctl.scale[0]), SCALE_V=_c(ctl.scale[1]),
                EPS_NORM=_c(ctl.eps_norm), ADAPT_SIGMA=int(ctl.adapt_sigma), ADAPT_GAMMA=int(ctl.adapt_gamma),
                PRIOR_COUNT=_c(ctl.prior_count), MIN_RATE=_c(ctl.min_rate),
+               COMPONENT_KURTOSIS=int(ctl.statistic == "component"),
                INV_GAMMA_LO=_c(1.0 / ctl.gamma_max), INV_GAMMA_HI=_c(1.0 / ctl.gamma_min),
                GFAC0=_c(ctl.gfac0), KURT0=_c(ctl.kurt0), REF_DESC=ref_desc,
                REF_KIND={"paper": 0, "sine": 1, "scurve": 2}[ref.kind], REF_A=_c(ref.amplitude), REF_AW=_c(ref.Aw),

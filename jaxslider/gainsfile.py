@@ -22,7 +22,7 @@ from . import strictload
 from .atomic import atomic_write
 from .controller import CENTRES, MAX_CENTRES, DIFFERENTIATORS, FORCE_TO_VOLTAGE, IDEAL_INIT, SURFACES, ControllerConfig, dictionary
 from .gains import GAIN_SPECS, Gains, make_gains
-from .kernel import ShapeConfig
+from .kernel import STATISTICS, ShapeConfig
 from .ranges import Range
 from .reference import Reference
 from .strictload import HugeInt, NonFinite, StrictDict
@@ -99,6 +99,8 @@ CONTROLLER_LAYOUT = {
         "min_rate": _num("-", 0.0, 1.0, low_open=False, high_open=False, doc="floor of the averaging rate 1/count"),
         "gamma_min": _num("-", **_POS, doc="lower clip of gamma"),
         "gamma_max": _num("-", **_POS, doc="upper clip of gamma (>= gamma_min)"),
+        "statistic": Field("enum", allowed=STATISTICS,
+                           doc="kurtosis of Eq. 40: 'component' (mean of each component's M4/M2^2) or 'pooled' (components as one sample)"),
     },
     "reference": {
         "kind": Field("enum", allowed=("paper", "sine", "scurve"), doc="r(t): 'paper' A(1 - cos 2 pi f t) + offset (Eq. 45), 'sine', 'scurve'"),
@@ -371,7 +373,7 @@ def controller_section(controller: ControllerConfig, reference: Reference) -> di
             cur = cur.setdefault(part, {})
         cur[path[-1]] = val
     c["kernel"]["centres"] = [[float(a), float(b)] for a, b in np.asarray(dictionary(controller))]
-    c["shape"] = {k: (bool(v) if isinstance(v, bool) else float(v)) for k, v in controller.shape._asdict().items()}
+    c["shape"] = {k: (v if isinstance(v, (bool, str)) else float(v)) for k, v in controller.shape._asdict().items()}
     c["reference"] = {f.name: getattr(reference, f.name) for f in dataclasses.fields(Reference)}
     c["reference"] = {k: (v if isinstance(v, str) else float(v)) for k, v in c["reference"].items()}
     # key order as documented

@@ -116,21 +116,30 @@ class ShapeState(NamedTuple):
 
     count: jnp.ndarray  # () samples seen, including the prior's pseudo-samples
     mean: jnp.ndarray  # (d,) running mean of the normalised state
-    m2: jnp.ndarray  # () running 2nd central moment (pooled over the d components)
-    m4: jnp.ndarray  # () running 4th central moment
+    m2: jnp.ndarray  # (d,) running 2nd central moment of each component
+    m4: jnp.ndarray  # (d,) running 4th central moment of each component
     sigma: jnp.ndarray  # () kernel width in use
     gamma: jnp.ndarray  # () kernel shape in use
 
 
+# the kurtosis phi of Eq. 40 from the per-component moments (docs/model.md, choice 6):
+# 'component': mean over components of M4_j / M2_j^2 (each component's standardised kurtosis);
+# 'pooled': mean_j M4_j / (mean_j M2_j)^2 (all components as draws of one scalar; before issue 14)
+STATISTICS = ("component", "pooled")
+
+
 class ShapeConfig(NamedTuple):
-    """Static settings of the shape adaptation (PAPER-NOTES 6; docs/model.md)."""
+    """Static settings of the shape adaptation (PAPER-NOTES 6, 11; docs/model.md)."""
 
     adapt_sigma: bool = False  # Step 5: sigma <- sqrt(M2)
     adapt_gamma: bool = False  # Step 6: Eq. 42
     prior_count: float = 100.0  # weight of the initial (sigma0, gamma0) as pseudo-samples
     min_rate: float = 1e-4  # floor of the averaging rate 1/count: forgetting after 1/min_rate samples
-    gamma_min: float = 0.3  # gamma is kept in [gamma_min, gamma_max]: K(gamma) only spans (1.8, inf)
+    # gamma is kept in [gamma_min, gamma_max]: K(gamma) only spans (1.8, inf); gamma >= 1 keeps the
+    # kernel's x-gradient bounded, |d kappa/dx| <= gamma g / sigma (docs/model.md, choice 6)
+    gamma_min: float = 1.0
     gamma_max: float = 8.0
+    statistic: str = "component"  # one of STATISTICS
 
 
 # allowed ranges of the shape settings (the one check for --set, gains files and Python)
@@ -148,6 +157,8 @@ def validate_shape(cfg: ShapeConfig) -> None:
         v = getattr(cfg, name)
         if not isinstance(v, (bool, np.bool_)):
             raise ValueError(f"shape.{name} = {v!r} must be true or false")
+    if not isinstance(cfg.statistic, str) or cfg.statistic not in STATISTICS:
+        raise ValueError(f"shape.statistic = {cfg.statistic!r} is unknown (allowed: {', '.join(STATISTICS)})")
     for name, rng in SHAPE_SPECS.items():
         v = getattr(cfg, name)
         if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
@@ -164,7 +175,7 @@ def shape_init(sigma0, gamma0, dim: int, cfg: ShapeConfig) -> ShapeState:
     """Start the moment estimates at the distribution the initial (sigma0, gamma0) describe (Step 1)."""
     sigma0 = jnp.asarray(sigma0, jnp.float64)
     gamma0 = jnp.asarray(gamma0, jnp.float64)
-    m2 = sigma0**2
+    m2 = jnp.full((dim,), sigma0**2)  # each component a GG(sigma0, gamma0) (Eq. 39, m = 1)
     return ShapeState(
         count=jnp.asarray(cfg.prior_count, jnp.float64),
         mean=jnp.zeros((dim,), jnp.float64),
@@ -183,19 +194,23 @@ def shape_update(state: ShapeState, x, eta_gamma, dt, cfg: ShapeConfig) -> Shape
       x: (d,) newly observed state sample, normalised coordinates (Step 2).
       eta_gamma: () adaptation rate [1/s] (Eq. 42).
       dt: () time since the previous sample [s].
-    Returns the new `ShapeState`. Moments are running averages with rate max(1/count, min_rate)
-    of the components of x about their running mean (Step 3); kurtosis phi = M4 / M2^2 (Eq. 40);
-    sigma = sqrt(M2) (Step 5); 1/gamma follows Eq. 42 by one forward-Euler step of length dt.
+    Returns the new `ShapeState`. Moments M2_j, M4_j of each component x_j about its running mean
+    are running averages with rate max(1/count, min_rate) (Step 3); the kurtosis phi (Eq. 40) is
+    the mean of the components' M4_j / M2_j^2 ('component') or mean M4 / (mean M2)^2 ('pooled');
+    sigma = sqrt(mean_j M2_j) (Step 5); 1/gamma follows Eq. 42 by one forward-Euler step of length dt.
     """
     count = state.count + 1.0
     rate = jnp.maximum(1.0 / count, cfg.min_rate)
     mean = state.mean + rate * (x - state.mean)
     dev = x - mean
-    m2 = state.m2 + rate * (jnp.mean(dev**2) - state.m2)  # Eq. 38-39, m = 1
-    m4 = state.m4 + rate * (jnp.mean(dev**4) - state.m4)  # Eq. 38-39, m = 2
-    sigma = jnp.sqrt(m2) if cfg.adapt_sigma else state.sigma  # Step 5
+    m2 = state.m2 + rate * (dev**2 - state.m2)  # Eq. 38-39, m = 1, per component
+    m4 = state.m4 + rate * (dev**4 - state.m4)  # Eq. 38-39, m = 2, per component
+    sigma = jnp.sqrt(jnp.mean(m2)) if cfg.adapt_sigma else state.sigma  # Step 5
     if cfg.adapt_gamma:
-        phi = m4 / m2**2  # Eq. 40 (observed)
+        if cfg.statistic == "component":
+            phi = jnp.mean(m4 / m2**2)  # Eq. 40 (observed), each component standardised
+        else:
+            phi = jnp.mean(m4) / jnp.mean(m2) ** 2  # Eq. 40 (observed), components pooled
         g = state.gamma
         inv_g = 1.0 / g + dt * eta_gamma * (phi - kurtosis(g)) / dkurtosis_dinvgamma(g)  # Eq. 42
         inv_g = jnp.clip(inv_g, 1.0 / cfg.gamma_max, 1.0 / cfg.gamma_min)

@@ -218,6 +218,7 @@ class Controller:
         self.adapt_sigma, self.adapt_gamma = _bool(obj, sh + "adapt_sigma"), _bool(obj, sh + "adapt_gamma")
         self.prior_count, self.min_rate = _num(obj, sh + "prior_count"), _num(obj, sh + "min_rate")
         self.gamma_min, self.gamma_max = _num(obj, sh + "gamma_min"), _num(obj, sh + "gamma_max")
+        self.statistic = _str(obj, sh + "statistic", ("component", "pooled"))
         ref = _get(obj, C + "reference")
         if not isinstance(ref, dict):
             raise RealtimeConfigError(f"{C}reference must be an object")
@@ -267,8 +268,8 @@ class Controller:
         # shape_init
         self.sh_count = self.prior_count
         self.sh_mean0 = self.sh_mean1 = 0.0
-        self.sh_m2 = g["sigma"] * g["sigma"]
-        self.sh_m4 = self.kurt0 * (self.sh_m2 * self.sh_m2)
+        self.sh_m2_0 = self.sh_m2_1 = g["sigma"] * g["sigma"]
+        self.sh_m4_0 = self.sh_m4_1 = self.kurt0 * (self.sh_m2_0 * self.sh_m2_0)
         self.sh_sigma, self.sh_gamma = g["sigma"], g["gamma0"]
         self.diff_y = [0.0, 0.0, 0.0]
         self.diff_e = [0.0, 0.0, 0.0]
@@ -295,18 +296,25 @@ class Controller:
         mean1 = self.sh_mean1 + rate * (x1 - self.sh_mean1)
         d0, d1 = x0 - mean0, x1 - mean1
         d0s, d1s = d0 * d0, d1 * d1
-        m2 = self.sh_m2 + rate * ((d0s + d1s) / 2 - self.sh_m2)  # Eq. 38-39, m = 1
-        m4 = self.sh_m4 + rate * ((d0s * d0s + d1s * d1s) / 2 - self.sh_m4)  # m = 2
-        sigma = math.sqrt(m2) if self.adapt_sigma else self.sh_sigma
+        m2_0 = self.sh_m2_0 + rate * (d0s - self.sh_m2_0)  # Eq. 38-39, m = 1, per component
+        m2_1 = self.sh_m2_1 + rate * (d1s - self.sh_m2_1)
+        m4_0 = self.sh_m4_0 + rate * (d0s * d0s - self.sh_m4_0)  # m = 2
+        m4_1 = self.sh_m4_1 + rate * (d1s * d1s - self.sh_m4_1)
+        m2 = (m2_0 + m2_1) / 2
+        sigma = math.sqrt(m2) if self.adapt_sigma else self.sh_sigma  # Step 5
         if self.adapt_gamma:
-            phi = m4 / (m2 * m2)  # Eq. 40
+            if self.statistic == "component":  # Eq. 40, each component standardised
+                phi = (m4_0 / (m2_0 * m2_0) + m4_1 / (m2_1 * m2_1)) / 2
+            else:  # Eq. 40, components pooled
+                phi = ((m4_0 + m4_1) / 2) / (m2 * m2)
             g = self.sh_gamma
             inv_g = 1.0 / g + self.dt * self.g["eta_gamma"] * (phi - kurtosis(g)) / dkurtosis_dinvgamma(g)  # Eq. 42
             inv_g = min(max(inv_g, 1.0 / self.gamma_max), 1.0 / self.gamma_min)
             gamma = 1.0 / inv_g
         else:
             gamma = self.sh_gamma
-        self.sh_count, self.sh_mean0, self.sh_mean1, self.sh_m2, self.sh_m4 = count, mean0, mean1, m2, m4
+        self.sh_count, self.sh_mean0, self.sh_mean1 = count, mean0, mean1
+        self.sh_m2_0, self.sh_m2_1, self.sh_m4_0, self.sh_m4_1 = m2_0, m2_1, m4_0, m4_1
         self.sh_sigma, self.sh_gamma = sigma, gamma
 
     def _kernel(self, x0, x1, sigma, gamma):

@@ -286,6 +286,12 @@ def test_11_one_validation_path(tmp_path, capsys, setting, field):
             ControllerConfig(**{key: value})
 
 
+def test_11_unknown_shape_statistic(tmp_path, capsys):
+    refused(capsys, ["simulate", *DUR, "--set", "shape.statistic=radial"],
+            "shape.statistic = 'radial' is unknown", "component, pooled", folder=tmp_path)
+    refused(capsys, ["gains", "--set", "shape.statistic=radial", "--out", tmp_path / "g.json"], "shape.statistic", folder=tmp_path)
+
+
 def test_11_gamma_min_above_gamma_max(tmp_path, capsys):
     refused(capsys, ["simulate", *DUR, "--set", "shape.gamma_min=5", "--set", "shape.gamma_max=1"],
             "shape.gamma_max", "shape.gamma_min", folder=tmp_path)

@@ -113,6 +113,8 @@ VARIANTS = {
     "plant init": dict(ideal_init="plant"),
     "no compensation": dict(compensation=False),
     "adapt": dict(shape=js.get_preset("paper").config.controller.shape._replace(adapt_sigma=True, adapt_gamma=True)),
+    "adapt pooled": dict(shape=js.get_preset("paper").config.controller.shape._replace(adapt_sigma=True, adapt_gamma=True,
+                                                                                       statistic="pooled")),
     "normal centres": dict(centres="normal", n_centres=37, centre_seed=5),
 }
 REFS = {"sine": js.Reference(kind="sine", amplitude=3e-4, offset=1e-4, freq=3.0),
@@ -128,7 +130,7 @@ def paper_y():
 def test_every_branch_reproduces_the_numpy_loop(tmp_path, paper_y, name):
     """Open loop: the paper run's positions fed to each variant (the controller need not be stable)."""
     gains = js.get_preset("paper").gains
-    if name == "adapt":
+    if name.startswith("adapt"):
         gains = gains._replace(eta_gamma=np.float64(100.0))
     cfg = _ctrl(**VARIANTS.get(name, {}))
     ref = REFS.get(name, js.Reference())
@@ -138,7 +140,7 @@ def test_every_branch_reproduces_the_numpy_loop(tmp_path, paper_y, name):
     u_np = np_ctrl.run(paper_y)
     assert np.all(np.isfinite(u_np))
     assert rel(u_c, u_np) <= TOL, rel(u_c, u_np)
-    if name == "adapt":
+    if name.startswith("adapt"):
         assert np_ctrl.gamma != 2.0  # Eq. 42 moved gamma
 
 

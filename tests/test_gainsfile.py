@@ -190,6 +190,8 @@ BAD = {
     "centre missing": (_centres_short(), ["controller.kernel.centres has 99 pairs", "n_centres = 100"]),
     "centre not a pair": (bad_case("set", "controller.kernel.centres", [[0.0, 1.0, 2.0]]), ["controller.kernel.centres[0]", "pair"]),
     "gamma range inverted": (bad_case("set", "controller.shape.gamma_max", 0.2), ["controller.shape.gamma_max = 0.2 is below controller.shape.gamma_min"]),
+    "unknown shape statistic": (bad_case("set", "controller.shape.statistic", "radial"), ["controller.shape.statistic = \"radial\" is not allowed", "'component', 'pooled'"]),
+    "no shape statistic": (bad_case("del", "controller.shape.statistic"), ["controller.shape.statistic is missing"]),
     "float seed": (bad_case("set", "provenance.seed", 1.5), ["provenance.seed = 1.5", "expected an integer"]),
     "bad loss": (bad_case("set", "provenance.tuning_losses", [1.0, "x"]), ["provenance.tuning_losses[1]", "expected a number"]),
     "bad time": (bad_case("set", "provenance.created", "yesterday"), ["provenance.created = \"yesterday\" is not an ISO 8601 time"]),

@@ -147,7 +147,7 @@ def test_shape_adaptation_converges_to_gennorm(beta):
     alpha = STD / math.sqrt(sps.gamma(3 / beta) / sps.gamma(1 / beta))  # std = alpha sqrt(G(3/b)/G(1/b))
     xs = st.gennorm(beta, scale=alpha).rvs(size=(N_SAMPLES, 2), random_state=np.random.default_rng(int(10 * beta)))
     s = _adapt(jnp.asarray(xs))
-    n = xs.size  # both components are pooled: 4e5 values
+    n = xs.size  # phi is the mean of the two components' kurtosis, each from N_SAMPLES values
     # Standard error of the sample kurtosis phi = m4/m2^2 (delta method, symmetric law):
     m2, m4, m6, m8 = (_abs_moment(beta, alpha, p) for p in (2, 4, 6, 8))
     var_phi = ((m8 - m4**2) / m2**4 - 4 * m4 * (m6 - m4 * m2) / m2**5
@@ -158,10 +158,115 @@ def test_shape_adaptation_converges_to_gennorm(beta):
     dK = (K(u + h) - K(u - h)) / (2 * h)
     se_gamma = beta**2 * math.sqrt(var_phi) / dK
     assert abs(float(s.gamma) - beta) <= 4 * se_gamma, (float(s.gamma), beta, se_gamma)
-    # sigma = sqrt(M2) tracks the pooled sample std; the only differences are the one prior
+    # sigma = sqrt(mean_j M2_j) tracks the pooled sample std (equal means); the only differences are the one prior
     # pseudo-sample at SIGMA0 (relative bias (SIGMA0^2 - STD^2)/(2 STD^2 n) ~ 2e-5) and the
     # running mean (O(1/n)): 1e-4 relative covers both.
     sample_std = float(np.std(xs))
     assert float(s.sigma) == pytest.approx(sample_std, rel=1e-4)
     # and the sample std is within sampling error of the true one: se = std sqrt((K - 1) / (4 n))
     assert abs(sample_std - STD) <= 4 * STD * math.sqrt((K(u) - 1) / (4 * n))
+
+
+# ---- which kurtosis (issue 14 item 4; docs/model.md, choice 6) ----------------------------------
+
+# unequal component variances (ratio 100); means small beside the spreads, as the normalisation makes
+# them (the running mean starts at 0, so a large offset would leak into the early moments)
+STDS, MEANS = np.array([0.3, 0.03]), np.array([0.1, -0.005])
+
+
+def _gennorm_kurtosis(beta):
+    return float(st.gennorm(beta).stats(moments="k")) + 3.0  # scipy, not the package
+
+
+def _unequal_draws(beta):
+    alpha = STDS / math.sqrt(sps.gamma(3 / beta) / sps.gamma(1 / beta))  # per-component gennorm scale
+    z = st.gennorm(beta).rvs(size=(N_SAMPLES, 2), random_state=np.random.default_rng(int(100 * beta)))
+    return MEANS + z * alpha
+
+
+def _adapt_unequal(xs, statistic):
+    kw = {} if statistic is None else dict(statistic=statistic)  # None: the default statistic
+    cfg = ShapeConfig(adapt_sigma=True, adapt_gamma=True, min_rate=1e-7, prior_count=1.0, gamma_min=0.2, **kw)
+    s0 = shape_init(STDS[1], GAMMA0, 2, cfg)  # the prior's one pseudo-sample at the smaller spread
+    step = jax.jit(lambda s, xs: jax.lax.scan(lambda s, x: (shape_update(s, x, ETA, DT, cfg), None), s, xs)[0])
+    return step(s0, jnp.asarray(xs))
+
+
+@pytest.mark.parametrize("beta", [1.0, 2.0, 3.0])
+def test_default_statistic_recovers_gamma_with_unequal_variances(beta):
+    """2-D draws, each component gennorm(beta) with stds 0.3 and 0.03: the fixed point of Eq. 42
+    (K(gamma) = phi) is the true beta within sampling error, as it is for equal variances."""
+    xs = _unequal_draws(beta)
+    s = _adapt_unequal(xs, None)
+    m2, m4, m6, m8 = (_abs_moment(beta, 1.0, p) for p in (2, 4, 6, 8))  # standardised: scale-free
+    var_phi = ((m8 - m4**2) / m2**4 - 4 * m4 * (m6 - m4 * m2) / m2**5
+               + 4 * m4**2 * (m4 - m2**2) / m2**6) / xs.size  # mean of 2 independent estimates of N each
+    u, h = 1.0 / beta, 1e-6
+    dK = (_gennorm_kurtosis(1.0 / (u + h)) - _gennorm_kurtosis(1.0 / (u - h))) / (2 * h)
+    se_gamma = beta**2 * math.sqrt(var_phi) / dK
+    assert abs(float(s.gamma) - beta) <= 4 * se_gamma, (float(s.gamma), beta, se_gamma)
+    # Step 5: sigma^2 is the mean of the component variances, about the components' own means
+    assert float(s.sigma) == pytest.approx(math.sqrt(np.mean(np.var(xs, axis=0))), rel=1e-3)
+
+
+@pytest.mark.parametrize("beta", [1.0, 2.0, 3.0])
+def test_pooled_statistic_gives_the_mixture_kurtosis(beta):
+    """The 'pooled' option treats both components as draws of one scalar: its phi is the kurtosis of the
+    equal mixture, 2 K(beta) (s1^4 + s2^4) / (s1^2 + s2^2)^2 (Gaussian: 5.88 for this spread ratio), so
+    Eq. 42 settles at the gamma of that kurtosis, far from the true beta."""
+    from scipy.optimize import brentq
+    xs = _unequal_draws(beta)
+    s = _adapt_unequal(xs, "pooled")
+    v = STDS**2
+    phi = 2 * _gennorm_kurtosis(beta) * np.sum(v**2) / np.sum(v) ** 2
+    gamma_pooled = brentq(lambda g: _gennorm_kurtosis(g) - phi, 0.2, 10.0)
+    assert float(s.gamma) == pytest.approx(gamma_pooled, rel=0.05)
+    assert abs(gamma_pooled - beta) > 0.3 * beta
+
+
+# ---- kernel gradient in x near a centre (issue 14 item 6; docs/model.md, choice 6) --------------
+
+RADII = np.logspace(-10, 0, 11)  # ||x - c|| [normalised units]
+
+
+def _grad_near_centre(g, sigma=0.1):
+    """(r, numerical dk/dx, closed-form dk/dx) of the kernel of one centre, x = c + r u, r in RADII."""
+    c = jnp.asarray([[0.3, -0.2]])
+    u = np.array([0.6, 0.8])
+    k0 = lambda x: generalized_gaussian(x, c, sigma, g)[0]
+    gfac = math.sqrt(sps.gamma(3 / g) / sps.gamma(1 / g))  # Eq. 16, scipy
+    out = []
+    for r in RADII:
+        x = np.asarray(c[0]) + r * u
+        grad = np.asarray(jax.grad(k0)(jnp.asarray(x)))
+        d = x - np.asarray(c[0])  # the displacement as rounded (relative error ~1e-16 / r)
+        rho = gfac * np.linalg.norm(d) / sigma
+        closed = -np.exp(-rho**g) * g * rho ** (g - 1) * (gfac / sigma) * d / np.linalg.norm(d)  # d/dx exp(-rho^gamma)
+        h = 1e-4 * min(r, 1e-3)  # far inside the radius (one side of the cusp), and short beside sigma
+        fd = np.array([(float(k0(jnp.asarray(x + e))) - float(k0(jnp.asarray(x - e)))) / ((x + e) - (x - e))[j]
+                       for j, e in enumerate(h * np.eye(2))])  # divided by the step as rounded
+        out.append((r, grad, closed, fd, gfac / sigma, 1e-15 / h))  # the last: the quotient's rounding (k <= 1)
+    return out
+
+
+@pytest.mark.parametrize("g", [1.0, 1.5, 2.0, 3.0])
+def test_kernel_x_gradient_is_bounded_for_gamma_at_least_1(g):
+    """gamma >= 1 (what tuning allows): |dk/dx| <= gamma g / sigma (the maximum of gamma rho^(gamma-1)
+    exp(-rho^gamma) is <= gamma), the gradient is the closed form, and central differences agree."""
+    for r, grad, closed, fd, gs, rounding in _grad_near_centre(g):
+        assert np.all(np.isfinite(grad)) and np.linalg.norm(grad) <= g * gs
+        np.testing.assert_allclose(grad, closed, rtol=1e-9, atol=1e-14 * gs)
+        np.testing.assert_allclose(fd, grad, rtol=1e-6, atol=rounding)
+
+
+def test_kernel_x_gradient_grows_without_bound_below_gamma_1():
+    """gamma = 0.5: the gradient is still finite and exact at every r > 0 but grows like r^(-1/2) at a
+    centre, which is why tuning requires gamma >= 1 (tuning.job.check_kernel_shape)."""
+    rows = _grad_near_centre(0.5)
+    for r, grad, closed, fd, gs, rounding in rows:
+        assert np.all(np.isfinite(grad))
+        np.testing.assert_allclose(grad, closed, rtol=1e-9)
+        np.testing.assert_allclose(fd, grad, rtol=1e-6, atol=rounding)
+    norms = [np.linalg.norm(grad) for _, grad, *_ in rows]
+    assert norms[0] / norms[2] == pytest.approx(10.0, rel=1e-3)  # r 100 times smaller: 10 times steeper
+    assert norms[0] > 1e3 * rows[0][4]  # at r = 1e-10: 0.5 (g / sigma) rho^(-1/2), far above any gamma >= 1 bound

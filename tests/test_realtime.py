@@ -87,8 +87,9 @@ def _variant(name):
         return with_controller(q._replace(config=dataclasses.replace(q.config, y0=2e-5)), ideal_init="plant")
     if name == "no compensation":
         return with_controller(_dur(p, 0.3), compensation=False)
-    if name == "shape adaptation":
-        q = with_controller(_dur(p, 0.3), shape=shape._replace(adapt_sigma=True, adapt_gamma=True))
+    if name.startswith("shape adaptation"):  # 'component' (the default) or 'pooled' kurtosis (Eq. 40)
+        statistic = "pooled" if name.endswith("pooled") else "component"
+        q = with_controller(_dur(p, 0.3), shape=shape._replace(adapt_sigma=True, adapt_gamma=True, statistic=statistic))
         return q._replace(gains=q.gains._replace(eta_gamma=jnp.asarray(100.0)))
     if name == "normal centres":
         return with_controller(_dur(p, 0.3), centres="normal", n_centres=50, centre_seed=3)
@@ -102,7 +103,7 @@ def _variant(name):
 
 
 VARIANTS = ["filtered", "literal surface", "static conversion", "force output (nominal)", "ideal_init plant",
-            "no compensation", "shape adaptation", "normal centres", "sine reference", "scurve reference"]
+            "no compensation", "shape adaptation", "shape adaptation, pooled", "normal centres", "sine reference", "scurve reference"]
 
 
 @pytest.mark.parametrize("name", VARIANTS)
@@ -113,7 +114,7 @@ def test_every_branch_matches_the_jax_simulation(tmp_path, name):
     assert rel(out["u"], traj.u) <= TOL, rel(out["u"], traj.u)
     assert rel(out["gamma"], traj.gamma) <= 1e-12
     assert rel(out["sigma"], traj.sigma) <= 1e-12
-    if name == "shape adaptation":  # Eq. 42 really moved gamma, and sigma followed the moments
+    if name.startswith("shape adaptation"):  # Eq. 42 really moved gamma, and sigma followed the moments
         g = np.asarray(traj.gamma)
         assert g.max() - g.min() > 1.0 and np.ptp(np.asarray(traj.sigma)) > 0.1
     if name == "no compensation":

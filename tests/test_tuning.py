@@ -326,3 +326,33 @@ def test_an_unmet_requirement_exits_3_and_still_writes_the_best_gains(tmp_path, 
     req = rep["requirements"][0]
     assert req["requirement"] == "max_error<=1e-12" and req["held_out_fraction"] == 0.0 and not req["met"]
     assert rep["held_out"]["after"]["tracking_rms"]["mean"] > 0
+
+
+# ------------------------------------------------------------------------------------------------
+# gamma >= 1 while tuning (issue 14 item 6; docs/model.md, choice 6)
+
+TINY = dict(realizations=1, val_realizations=1, test_realizations=1, iterations=1, horizon=0.01, settle=0.005,
+            duration=0.02, progress=False, log=None)
+
+
+@pytest.mark.parametrize("overrides,fragment", [
+    (["shape.adapt_gamma=true", "shape.gamma_min=0.5"], "shape.gamma_min = 0.5 with shape.adapt_gamma"),
+    (["shape.gamma_min=0.3", "gamma0=0.5"], "gamma0 = 0.5 is outside [1, 8]"),
+])
+def test_tuning_refuses_gamma_below_1(overrides, fragment):
+    """Below gamma = 1 the kernel's x-gradient is unbounded at a centre (tests/test_kernel.py), so the
+    loss gradient can spike: tuning refuses any setting that lets the loop take gamma < 1."""
+    from tuning.job import tune
+    with pytest.raises(ValueError, match="tuning needs gamma >= 1") as exc:
+        tune("paper", overrides=overrides, **TINY)
+    assert fragment in str(exc.value) and "\n" not in str(exc.value)
+    with pytest.raises(ValueError, match="tuning needs gamma >= 1"):  # nor may an explicit bound reach below 1
+        tune("paper", bounds={"gamma0": (0.5, 8.0)}, **TINY)
+
+
+def test_tuned_gamma0_is_bounded_below_by_1():
+    from tuning.job import default_bounds
+    cfg = with_controller(get_preset("paper"), shape=ShapeConfig(gamma_min=0.3)).config
+    assert default_bounds(cfg)["gamma0"] == (1.0, 8.0)
+    cfg = with_controller(get_preset("paper"), shape=ShapeConfig(gamma_min=1.5)).config
+    assert default_bounds(cfg)["gamma0"] == (1.5, 8.0)

@@ -48,10 +48,30 @@ def default_frozen(config) -> tuple[str, ...]:
     return tuple(frozen)
 
 
+# the kernel's x-gradient is unbounded at a centre for gamma < 1 (|d kappa/dx| ~ ||x - c||^(gamma - 1));
+# for gamma >= 1 it is at most gamma g / sigma: tuning keeps gamma >= 1 (docs/model.md, choice 6)
+GAMMA_MIN_TUNING = 1.0
+
+
 def default_bounds(config) -> dict:
-    """Bounds the controller itself imposes: gamma0 within the shape adaptation's clip."""
+    """Bounds the controller itself imposes: gamma0 within the shape adaptation's clip, and >= 1."""
     sh = config.controller.shape
-    return {"gamma0": (float(sh.gamma_min), float(sh.gamma_max))}
+    return {"gamma0": (max(float(sh.gamma_min), GAMMA_MIN_TUNING), float(sh.gamma_max))}
+
+
+def check_kernel_shape(config, gains0, bounds: dict, freeze) -> None:
+    """ValueError (one line) unless every gamma the tuned loop can take is >= GAMMA_MIN_TUNING."""
+    low = GAMMA_MIN_TUNING
+    sh = config.controller.shape
+    if sh.adapt_gamma and sh.gamma_min < low:
+        raise ValueError(f"shape.gamma_min = {sh.gamma_min:g} with shape.adapt_gamma: tuning needs gamma >= {low:g} "
+                         f"(the kernel gradient is unbounded at a centre for gamma < 1); set shape.gamma_min >= {low:g}")
+    if float(gains0.gamma0) < bounds["gamma0"][0] or float(gains0.gamma0) > bounds["gamma0"][1]:
+        raise ValueError(f"gamma0 = {float(gains0.gamma0):g} is outside [{bounds['gamma0'][0]:g}, {bounds['gamma0'][1]:g}] "
+                         f"(shape.gamma_min or {low:g}, shape.gamma_max; tuning needs gamma >= {low:g})")
+    if "gamma0" not in freeze and bounds["gamma0"][0] < low:
+        raise ValueError(f"the lower bound of gamma0 = {bounds['gamma0'][0]:g}: tuning needs gamma >= {low:g} "
+                         f"(the kernel gradient is unbounded at a centre for gamma < 1)")
 
 
 class TuneReport(NamedTuple):
@@ -153,9 +173,7 @@ def tune(preset: str = "realistic", *, gains: str | None = None, overrides=(), d
     check_freeze(freeze)
     freeze = default_frozen(cfg) if freeze is None else tuple(freeze)
     bnds = {**default_bounds(cfg), **(bounds or {})}
-    if float(gains0.gamma0) < bnds["gamma0"][0] or float(gains0.gamma0) > bnds["gamma0"][1]:
-        raise ValueError(f"gamma0 = {float(gains0.gamma0):g} is outside the shape clip [{bnds['gamma0'][0]:g}, "
-                         f"{bnds['gamma0'][1]:g}] (shape.gamma_min, shape.gamma_max)")
+    check_kernel_shape(cfg, gains0, bnds, freeze)
     obj = Objective(settle=o["settle"], w_chatter=o["chatter_weight"])
     obj.window_start(cfg)
     n_train, n_test = o["realizations"], o["test_realizations"]
