@@ -26,7 +26,7 @@ def run(args) -> int:
           f"a_hat {c.a_hat:g}, b_hat {c.b_hat:g}, k_hat {c.k_hat:g}")
     extent = f"extent {c.grid_extent:g}" if c.centres == "grid" else f"seed {c.centre_seed}"
     print(f"  kernel:     {c.n_centres} centres ({c.centres}, {extent}), eps_norm {c.eps_norm:g}; "
-          f"adapt sigma {_onoff(c.shape.adapt_sigma)}, adapt gamma {_onoff(c.shape.adapt_gamma)}")
+          f"adapt sigma {_onoff(c.shape.adapt_sigma)}, adapt gamma {_onoff(c.shape.adapt_gamma)} ({c.shape.statistic} kurtosis)")
     if r.kind == "scurve":
         ref = f"scurve: distance {r.distance:g} m over {r.move_time:g} s from t = {r.start:g} s, offset {r.offset:g} m"
     else:
