@@ -24,6 +24,7 @@ from .controller import CENTRES, MAX_CENTRES, DIFFERENTIATORS, FORCE_TO_VOLTAGE,
 from .gains import GAIN_SPECS, Gains, make_gains
 from .kernel import STATISTICS, ShapeConfig
 from .ranges import Range
+from .realtime import ADDED_KEYS, fill_added_keys  # noqa: F401  (the table lives with the standalone reader)
 from .reference import Reference
 from .strictload import HugeInt, NonFinite, StrictDict
 
@@ -296,6 +297,7 @@ def parse_gains_dict(obj: Any) -> GainsFile:
         raise GainsFileError(f"schema is missing (expected '{SCHEMA}')")
     if obj["schema"] != SCHEMA:
         raise GainsFileError(f"schema = {_show(obj['schema'])} is not supported (expected '{SCHEMA}')")
+    fill_added_keys(obj)
     v = _check_object("", obj, LAYOUT)
     c = v["controller"]
     sh, ref = c["shape"], c["reference"]

@@ -50,6 +50,24 @@ def _no_duplicates(pairs):
     return out
 
 
+# Keys added to jaxslider.gains/1 after files had been written without them. A file that lacks one
+# is read with the value that reproduces what it ran with (the behaviour before the key existed);
+# every other key stays required. gainsfile.parse_gains_dict fills them in the same way.
+ADDED_KEYS = {("controller", "shape", "statistic"): "pooled"}
+
+
+def fill_added_keys(obj) -> dict:
+    """Fill in place each ADDED_KEYS entry that obj (a parsed gains file) lacks where its parent is an
+    object; returns obj."""
+    for path, value in ADDED_KEYS.items():
+        cur = obj
+        for part in path[:-1]:
+            cur = cur.get(part) if isinstance(cur, dict) else None
+        if isinstance(cur, dict) and path[-1] not in cur:
+            cur[path[-1]] = value
+    return obj
+
+
 def load_json(path) -> dict:
     """Parse a gains file: NaN/Infinity literals and duplicate keys refused, schema checked."""
     try:
@@ -218,7 +236,7 @@ class Controller:
         self.adapt_sigma, self.adapt_gamma = _bool(obj, sh + "adapt_sigma"), _bool(obj, sh + "adapt_gamma")
         self.prior_count, self.min_rate = _num(obj, sh + "prior_count"), _num(obj, sh + "min_rate")
         self.gamma_min, self.gamma_max = _num(obj, sh + "gamma_min"), _num(obj, sh + "gamma_max")
-        self.statistic = _str(obj, sh + "statistic", ("component", "pooled"))
+        self.statistic = _str(fill_added_keys(obj), sh + "statistic", ("component", "pooled"))
         ref = _get(obj, C + "reference")
         if not isinstance(ref, dict):
             raise RealtimeConfigError(f"{C}reference must be an object")

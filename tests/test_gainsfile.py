@@ -191,7 +191,6 @@ BAD = {
     "centre not a pair": (bad_case("set", "controller.kernel.centres", [[0.0, 1.0, 2.0]]), ["controller.kernel.centres[0]", "pair"]),
     "gamma range inverted": (bad_case("set", "controller.shape.gamma_max", 0.2), ["controller.shape.gamma_max = 0.2 is below controller.shape.gamma_min"]),
     "unknown shape statistic": (bad_case("set", "controller.shape.statistic", "radial"), ["controller.shape.statistic = \"radial\" is not allowed", "'component', 'pooled'"]),
-    "no shape statistic": (bad_case("del", "controller.shape.statistic"), ["controller.shape.statistic is missing"]),
     "float seed": (bad_case("set", "provenance.seed", 1.5), ["provenance.seed = 1.5", "expected an integer"]),
     "bad loss": (bad_case("set", "provenance.tuning_losses", [1.0, "x"]), ["provenance.tuning_losses[1]", "expected a number"]),
     "bad time": (bad_case("set", "provenance.created", "yesterday"), ["provenance.created = \"yesterday\" is not an ISO 8601 time"]),
@@ -295,3 +294,18 @@ def test_provenance_defaults(tmp_path):
     gf = gainsfile.parse_gains_dict(obj2)
     assert gf.controller.force_to_voltage == "none"
     assert obj["schema"] == SCHEMA
+
+
+def test_a_file_written_before_a_key_was_added_reads_as_it_ran(tmp_path):
+    """controller.shape.statistic was added to jaxslider.gains/1 later (issue 14 item 4): a file
+    without it ran the pooled statistic, and is read so (here and by the numpy real loop)."""
+    from jaxslider import realtime
+    obj = preset_obj("paper")
+    del obj["controller"]["shape"]["statistic"]
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(obj))
+    assert read_gains_file(path).controller.shape.statistic == "pooled"
+    assert realtime.Controller.from_json(path).statistic == "pooled"
+    obj["controller"]["shape"]["statistic"] = "component"
+    path.write_text(json.dumps(obj))
+    assert read_gains_file(path).controller.shape.statistic == "component"
