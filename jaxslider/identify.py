@@ -300,6 +300,51 @@ def _covariance(info: np.ndarray, sigma2: float):
     return cov, int((~seen).sum()), touch
 
 
+class Replay(NamedTuple):
+    """The logged input replayed through a stage, segment by segment (each segment's initial state fitted)."""
+    index: np.ndarray  # (K, S) log rows
+    y_meas: np.ndarray  # (K, S) logged positions [m]
+    y_sim: np.ndarray  # (K, S) replayed positions [m]
+
+    @property
+    def residual(self) -> np.ndarray:
+        return self.y_meas - self.y_sim
+
+    @property
+    def residual_rms(self) -> float:
+        return float(np.sqrt(np.mean(self.residual**2)))
+
+    @property
+    def fit_percent(self) -> float:
+        """NRMSE fit, 100 (1 - |y - y_sim| / |y - mean y|) over all segments."""
+        return float(100 * (1 - np.linalg.norm(self.residual) / np.linalg.norm(self.y_meas - self.y_meas.mean())))
+
+    @property
+    def worst_segment_fit_percent(self) -> float:
+        r, y = self.residual, self.y_meas
+        return float(min(100 * (1 - np.linalg.norm(r[k]) / max(np.linalg.norm(y[k] - y[k].mean()), 1e-300))
+                         for k in range(len(y))))
+
+
+def replay(log: Log, stage: Stage, segment: int = 500, start: int = 0, n_substeps: int = 4) -> Replay:
+    """Replay the log's command through the stage's plant from row `start` on, in whole segments of
+    `segment` periods, each from its own initial state fitted to the log (the plant fixed)."""
+    base, force = stage.plant, stage.actuator == "force"
+    ua = applied_input(log.signals["u"], int(base.delay), float(base.u_max))
+    idx = _segments(len(log) - start, segment, start)
+    if not idx.size:
+        raise ValueError(f"the log's {len(log) - start} periods hold no whole segment of {segment}")
+    coords = _coords(base, ("m",))  # no plant parameter moves (z = 0); the segment states are fitted
+    normal, cost = _make_jacobian(base, coords, log.dt, n_substeps, force)
+    w = 1.0 / max(float(base.noise_std), float(base.quantum) / math.sqrt(12), 1e-9)
+    ym = log.signals["y_meas"]
+    d = (jnp.asarray(_initial_states(log, ua, idx, base, stage.actuator)), jnp.asarray(log.signals["t"][idx]),
+         jnp.asarray(ua[idx]), jnp.asarray(ym[idx]), w)
+    _, s, _, _, _ = _lm(normal, cost, np.zeros(1), np.zeros((idx.shape[0], 3)), d, 10, 1e-12, fit_z=False)
+    r = np.asarray(cost(np.zeros(1), s, *d)[1]) / w
+    return Replay(idx, ym[idx], ym[idx] - r)
+
+
 # --------------------------------------------------------------------------------------------
 # The job
 
@@ -359,20 +404,14 @@ def identify(log: Log, start: Stage, fit=DEFAULT_FIT, config: IdentifyConfig = I
     q = float(base.quantum)
     noise_est = math.sqrt(max(residual_rms**2 - q * q / 12, 0.0))
 
+    estimates = {nm: float(theta[j]) for j, nm in enumerate(fit)}
+    fitted_plant = base._replace(**{nm: jnp.asarray(v, jnp.float64) for nm, v in estimates.items()})
     held = None
     if idx_val.shape[0]:
-        d_val = data(idx_val)
-        sv = np.zeros((idx_val.shape[0], 3))
-        _, sv, cv, _, _ = _lm(normal, cost, z, sv, d_val, 10, config.tol, fit_z=False)
-        _, r = cost(z, sv, *d_val)
-        r = np.asarray(r) / w
-        yv = ym[idx_val]
-        held = {"periods": int(idx_val.size), "residual_rms_m": float(np.sqrt(np.mean(r**2))),
-                "fit_percent": float(100 * (1 - np.linalg.norm(r) / np.linalg.norm(yv - yv.mean()))),
-                "fit_percent_per_segment_min": float(min(
-                    100 * (1 - np.linalg.norm(r[k]) / max(np.linalg.norm(yv[k] - yv[k].mean()), 1e-300))
-                    for k in range(len(yv))))}
-    estimates = {nm: float(theta[j]) for j, nm in enumerate(fit)}
+        rep = replay(log, Stage(fitted_plant, start.actuator, start.nominal, {}), config.segment, n_fit,
+                     config.n_substeps)
+        held = {"periods": int(rep.index.size), "residual_rms_m": rep.residual_rms, "fit_percent": rep.fit_percent,
+                "fit_percent_per_segment_min": rep.worst_segment_fit_percent}
     std_errors = {nm: float(se[j]) for j, nm in enumerate(fit)}
     warnings = []
     unseen = [fit[j] for j in np.argsort(-touch) if touch[j] > NULL_COMPONENT]

@@ -131,3 +131,25 @@ def test_cli_writes_stage_spec_and_report_that_tune_and_robustness_take(experime
     assert cli.main(["stage", "--preset", "nominal", "--out", str(force)]) == 0
     capsys.readouterr()
     refused(capsys, [*base, "--stage", force, "--fit", "c"], "u is in V", "'force'", folder=tmp_path)
+
+
+def test_compare_tells_the_true_stage_from_a_wrong_one(experiment, tmp_path, capsys):
+    """jaxslider compare (issue 15 item 5): the stage that made the log replays it to the sensor's
+    noise (white residual) and, with its controller, reproduces the logged u exactly (same noise
+    seed); the starting stage leaves a residual far above the noise."""
+    from jaxslider.compare import compare
+    true = compare(experiment / "run.npz", experiment / "truth.json")
+    r = true.report["replay"]
+    assert 0.9 < r["residual_over_noise"] < 1.1 and r["fit_percent"] > 99.99
+    assert r["psd_peak_over_white"] < 3  # no structure left in the residual's spectrum
+    assert true.report["closed_loop"]["u_fit_percent"] == pytest.approx(100, abs=1e-6)
+    wrong = compare(experiment / "run.npz", experiment / "start.json")
+    assert wrong.report["replay"]["residual_over_noise"] > 20
+    assert cli.main(["compare", "--log", str(experiment / "run.npz"), "--stage", str(experiment / "truth.json"),
+                     "--plot", str(tmp_path / "c.png"), "--report", str(tmp_path / "c.json")]) == 0
+    assert (tmp_path / "c.png").stat().st_size > 10000 and json.loads((tmp_path / "c.json").read_text())["replay"]
+    capsys.readouterr()
+    refused(capsys, ["compare", "--log", experiment / "run.npz", "--stage", experiment / "truth.json", "--plot",
+                     tmp_path / "c.svg"], "--plot", ".png", folder=tmp_path)
+    refused(capsys, ["compare", "--log", experiment / "run.npz", "--stage", tmp_path / "none.json"], "none.json",
+            folder=tmp_path)
