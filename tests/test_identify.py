@@ -153,3 +153,21 @@ def test_compare_tells_the_true_stage_from_a_wrong_one(experiment, tmp_path, cap
                      tmp_path / "c.svg"], "--plot", ".png", folder=tmp_path)
     refused(capsys, ["compare", "--log", experiment / "run.npz", "--stage", tmp_path / "none.json"], "none.json",
             folder=tmp_path)
+
+
+def test_y_cannot_tell_the_mechanical_from_the_electrical_scale(experiment):
+    """The invariance behind the default fit (m and R measured): m, c, W' and every force times a,
+    R and L over a, leave the replayed y unchanged (the current scales by a)."""
+    from jaxslider.identify import replay
+    from jaxslider.stage import Stage
+    truth = read_stage_file(experiment / "truth.json")
+    base = replay(read_log(experiment / "run.npz"), truth, 500)
+    p = truth.plant
+    for a in (1.1, 1.3):
+        q = p._replace(m=p.m * a, c=p.c * a, w_scale=p.w_scale * a, ripple_amp=p.ripple_amp * a,
+                       coulomb=p.coulomb * a, dist_const=p.dist_const * a, dist_amp=p.dist_amp * a, R=p.R / a, L=p.L / a)
+        scaled = replay(read_log(experiment / "run.npz"), Stage(q, truth.actuator, truth.nominal, {}), 500)
+        np.testing.assert_allclose(scaled.y_sim, base.y_sim, rtol=0, atol=1e-13)  # 1e-4 nm: the fits stopping
+    moved = replay(read_log(experiment / "run.npz"), Stage(p._replace(m=p.m * 1.1), truth.actuator, truth.nominal, {}),
+                   500)
+    assert moved.residual_rms > 5 * base.residual_rms  # m alone is seen
