@@ -19,6 +19,7 @@ does not cancel (it feeds r forward, not y).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import NamedTuple
 
@@ -126,8 +127,9 @@ class _DiffGains(NamedTuple):  # what controller_constants reads from the gains
 
 
 def pid_constants(gains: PIDGains, cfg: ControllerConfig) -> Constants:
-    """The SMC's constants (differentiator matrices, electrical decay); the rest is unused."""
-    return controller_constants(_DiffGains(gains.omega_f), cfg)
+    """The SMC's constants (differentiator matrices, electrical decay); the rest is unused (the
+    ideal model's, taken in its 'zoh' form, which needs no SMC gains)."""
+    return controller_constants(_DiffGains(gains.omega_f), dataclasses.replace(cfg, ideal_model="zoh"))
 
 
 def pid_step(gains: PIDGains, consts: Constants, cfg: ControllerConfig, state: PIDState, y_meas, ref: RefSample):
@@ -139,7 +141,7 @@ def pid_step(gains: PIDGains, consts: Constants, cfg: ControllerConfig, state: P
     first = state.k == 0
     diff_y = _differentiate(cfg, consts, state.diff_y, y_meas, first)
     e = ref.r - y_meas
-    diff_e = _differentiate(cfg, consts, state.diff_e, e, first)
+    diff_e = _differentiate(cfg, consts, state.diff_e, e, first, ref.dr)  # e'(0) = r'(0): y starts at rest
     integral = state.integral + cfg.dt * e
     f_ff = cfg.m * ref.ddr + cfg.c * ref.dr + cfg.k * ref.r
     f_u = f_ff + cfg.m * (gains.kd * diff_e[1] + gains.kp * e + gains.ki * integral)

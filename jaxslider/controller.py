@@ -34,6 +34,7 @@ DIFFERENTIATORS = ("difference", "filtered")
 FORCE_TO_VOLTAGE = ("deadbeat", "static", "none")
 CENTRES = ("grid", "normal")
 IDEAL_INIT = ("reference", "plant")
+IDEAL_MODELS = ("exact", "zoh")
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,9 @@ class ControllerConfig:
     differentiator: str = "difference"  # 'difference' (backward differences) | 'filtered'
     compensation: bool = True  # use K* Delta_hat in f_u (Eq. 33)
     ideal_init: str = "reference"  # ideal model starts at r(0) ('reference') or at the first sample ('plant')
+    # ideal model (Eq. 3 driven by Eq. 32) over a period: 'exact' (its closed loop, no hold) or
+    # 'zoh' (Eq. 3 open loop with f_u* held: discrete poles off the designed ones; PAPER-NOTES 7)
+    ideal_model: str = "exact"
     # KLMS dictionary and state normalisation (PAPER-NOTES 3)
     centres: str = "grid"  # 'grid': sqrt(N) x sqrt(N) over [-extent, extent]^2; 'normal': N(0, 1) draws
     n_centres: int = 100
@@ -83,7 +87,7 @@ CONTROLLER_SPECS: dict[str, Range] = {
 }
 _PAIR_SPECS = {"state_offset": Range("m, m/s"), "state_scale": Range("m, m/s", 0.0)}
 _CHOICES = {"surface": SURFACES, "differentiator": DIFFERENTIATORS, "force_to_voltage": FORCE_TO_VOLTAGE,
-            "centres": CENTRES, "ideal_init": IDEAL_INIT}
+            "centres": CENTRES, "ideal_init": IDEAL_INIT, "ideal_model": IDEAL_MODELS}
 
 
 def validate_controller(cfg: "ControllerConfig") -> None:
@@ -141,14 +145,21 @@ def normalise_state(cfg: ControllerConfig, y, v):
                       (v - cfg.state_offset[1]) / cfg.state_scale[1]])
 
 
-def ideal_model_matrices(cfg: ControllerConfig):
-    """Exact zero-order-hold discretisation of m y'' = -c y' - k y + f over one period.
+def ideal_model_matrices(gains: Gains, cfg: ControllerConfig):
+    """The ideal model over one period: q_{k+1} = Ad q_k + Bd f_u*_k. Returns (Ad (2, 2), Bd (2,)).
 
-    Returns (Ad (2, 2), Bd (2,)): (y*, v*)_{k+1} = Ad (y*, v*)_k + Bd f_u*_k.
+    'exact': Eq. 3 driven by Eq. 32 is m y*'' = m r'' - m (p1 e* + p2 e*') / p3, i.e. the
+    autonomous p3 e*'' + p2 e*' + p1 e* = 0 (Eq. 27, 28, 32): q = (e*, e*') [m, m/s],
+    Ad = expm(A_cl dt) and Bd = 0, exact for any reference (no hold of r, r' or r'').
+    'zoh': Eq. 3 open loop with f_u* held over the period: q = (y*, y*') [m, m/s],
+    Bd [s^2/kg, s/kg]; its discrete poles are not exp(designed poles x dt).
     """
+    if cfg.ideal_model == "exact":
+        A_cl = jnp.stack([jnp.array([0.0, 1.0]), jnp.stack([-gains.p1 / gains.p3, -gains.p2 / gains.p3])])
+        return jax.scipy.linalg.expm(A_cl * cfg.dt), jnp.zeros(2)
     A = np.array([[0.0, 1.0, 0.0], [-cfg.k / cfg.m, -cfg.c / cfg.m, 1.0 / cfg.m], [0.0, 0.0, 0.0]])
     E = scipy.linalg.expm(A * cfg.dt)
-    return E[:2, :2], E[:2, 2]
+    return jnp.asarray(E[:2, :2]), jnp.asarray(E[:2, 2])
 
 
 def filter_matrices(omega_f, dt):
@@ -170,20 +181,36 @@ class Constants(NamedTuple):
     """What the controller derives once per rollout from (gains, cfg)."""
 
     centres: jnp.ndarray  # (N, 2) kernel dictionary, normalised units
-    ideal_Ad: jnp.ndarray  # (2, 2)
-    ideal_Bd: jnp.ndarray  # (2,) [s^2/kg, s/kg]
+    ideal_Ad: jnp.ndarray  # (2, 2) ideal model over a period (`ideal_model_matrices`)
+    ideal_Bd: jnp.ndarray  # (2,) [s^2/kg, s/kg] ('zoh'; 0 for 'exact')
     filt_Ad: jnp.ndarray  # (3, 3)
     filt_Bd: jnp.ndarray  # (3,)
+    diff_ramp: jnp.ndarray  # (3,) [s, 1, 1/s] differentiator state before a sample on x = t (`ramp_state`)
     elec_a: jnp.ndarray  # () exp(-R dt / L), the nominal current's decay over one period
 
 
+def ramp_state(cfg: ControllerConfig, fA, omega_f):
+    """The differentiator's steady state on the ramp x(t) = t, just before the sample at t = 0:
+    z with z -> (0, 1, 0) after that sample and along the ramp after it. (3,) [s, 1, 1/s].
+
+    'difference': (-dt, 1, 0) (the previous sample and slope). 'filtered': the fixed point of
+    z_{k+1} - z_k = (dt, 0, 0) = (fA - I) z_k + fB (k dt), i.e. dt (fA - I)^-1 e1, solved in the
+    balanced coordinates of `filter_matrices` (D = (1, w, w^2)).
+    """
+    if cfg.differentiator == "difference":
+        return jnp.array([-cfg.dt, 1.0, 0.0])
+    D = jnp.stack([jnp.ones_like(omega_f), omega_f, omega_f**2])
+    Ab = fA * D[None, :] / D[:, None]
+    return cfg.dt * D * jnp.linalg.solve(Ab - jnp.eye(3), jnp.array([1.0, 0.0, 0.0]))
+
+
 def controller_constants(gains: Gains, cfg: ControllerConfig) -> Constants:
-    Ad, Bd = ideal_model_matrices(cfg)
+    Ad, Bd = ideal_model_matrices(gains, cfg)
     if cfg.differentiator == "filtered":
         fA, fB = filter_matrices(gains.omega_f, cfg.dt)
     else:
         fA, fB = jnp.eye(3), jnp.zeros(3)
-    return Constants(jnp.asarray(dictionary(cfg)), jnp.asarray(Ad), jnp.asarray(Bd), fA, fB,
+    return Constants(jnp.asarray(dictionary(cfg)), Ad, Bd, fA, fB, ramp_state(cfg, fA, gains.omega_f),
                      jnp.asarray(math.exp(-cfg.R * cfg.dt / cfg.L)))
 
 
@@ -197,8 +224,7 @@ class ObserverState(NamedTuple):
 
 class ControllerState(NamedTuple):
     k: jnp.ndarray  # () periods done (int); the first sample initialises the differentiators
-    y_star: jnp.ndarray  # () ideal-model position [m]   (Eq. 3)
-    v_star: jnp.ndarray  # () ideal-model velocity [m/s]
+    ideal: jnp.ndarray  # (2,) ideal model (Eq. 3) at this period: (e*, e*') [m, m/s] for 'exact', (y*, y*') for 'zoh'
     observer: ObserverState
     shape: ShapeState
     diff_y: jnp.ndarray  # (3,) differentiator of y: (y, y', y'') [m, m/s, m/s^2]
@@ -226,7 +252,7 @@ def controller_init(gains: Gains, cfg: ControllerConfig) -> ControllerState:
     z = jnp.zeros((), jnp.float64)
     n = cfg.n_centres
     return ControllerState(
-        k=jnp.zeros((), jnp.int32), y_star=z, v_star=z,
+        k=jnp.zeros((), jnp.int32), ideal=jnp.zeros(2),
         observer=ObserverState(z, z, jnp.zeros((n,), jnp.float64)),
         shape=shape_init(gains.sigma, gains.gamma0, 2, cfg.shape),
         diff_y=jnp.zeros(3), diff_e=jnp.zeros(3), s_prev=z, f_q=z, df_q=z, i_model=z)
@@ -244,18 +270,19 @@ def signed_power(x, p):
     return jnp.where(nz, jnp.sign(x) * jnp.exp(p * jnp.log(ax)), 0.0)
 
 
-def _differentiate(cfg, consts, z, x, first):
+def _differentiate(cfg, consts, z, x, first, dx0=0.0):
     """One period of the differentiator of signal x; returns new (x, x', x'') estimates (3,).
 
     'difference': backward differences x' = (x_k - x_{k-1}) / dt, x'' likewise from x'.
     'filtered': the 3rd-order state-variable filter of `filter_matrices`.
-    Both start from the first sample with zero derivatives (no spike from an initial offset).
+    Both start in their steady state on the ramp through the first sample with the slope dx0
+    (() [unit/s], known at t = 0): they return (x, dx0, 0) there, with no spike from an initial
+    offset or an initial slope.
     """
-    z = jnp.where(first, jnp.stack([x, 0.0 * x, 0.0 * x]), z)
+    z = jnp.where(first, jnp.stack([x, 0.0 * x, 0.0 * x]) + dx0 * consts.diff_ramp, z)
     if cfg.differentiator == "difference":
         d1 = (x - z[0]) / cfg.dt
-        d2 = jnp.where(first, 0.0, (d1 - z[1]) / cfg.dt)
-        return jnp.stack([x, d1, d2])
+        return jnp.stack([x, d1, (d1 - z[1]) / cfg.dt])
     return consts.filt_Ad @ z + consts.filt_Bd * x
 
 
@@ -290,19 +317,26 @@ def controller_step(gains: Gains, consts: Constants, cfg: ControllerConfig,
     """
     T = cfg.dt
     first = state.k == 0
-    # Ideal model start (PAPER-NOTES 7): at r(0) or at the first sample, at rest.
+    # Ideal model (PAPER-NOTES 7): it starts at r(0), r'(0) or at the first sample at rest.
     if cfg.ideal_init == "reference":
-        y_star = jnp.where(first, ref.r, state.y_star)
-        v_star = jnp.where(first, ref.dr, state.v_star)
+        y0_star, v0_star = ref.r, ref.dr
     else:
-        y_star = jnp.where(first, y_meas, state.y_star)
-        v_star = jnp.where(first, 0.0, state.v_star)
+        y0_star, v0_star = y_meas, 0.0 * y_meas
+    if cfg.ideal_model == "exact":  # the state is (e*, e*')
+        e_star = jnp.where(first, y0_star - ref.r, state.ideal[0])  # Eq. 27
+        de_star = jnp.where(first, v0_star - ref.dr, state.ideal[1])
+        y_star, v_star = ref.r + e_star, ref.dr + de_star
+    else:  # the state is (y*, y*')
+        y_star = jnp.where(first, y0_star, state.ideal[0])
+        v_star = jnp.where(first, v0_star, state.ideal[1])
+        e_star, de_star = y_star - ref.r, v_star - ref.dr  # Eq. 27
 
-    # Steps 1-2: position and its derivatives (PAPER-NOTES 5).
+    # Steps 1-2: position and its derivatives (PAPER-NOTES 5). y starts at rest, so e = y - y*
+    # starts with e' = -y*' (e'' = 0: this period's force sets it; PAPER-NOTES 7).
     diff_y = _differentiate(cfg, consts, state.diff_y, y_meas, first)
     v_meas = diff_y[1]
     e = y_meas - y_star  # Eq. 4
-    diff_e = _differentiate(cfg, consts, state.diff_e, e, first)
+    diff_e = _differentiate(cfg, consts, state.diff_e, e, first, -v_star)
     de, dde_meas = diff_e[1], diff_e[2]
 
     # Step 3: kernel shape (Section 5.3).
@@ -314,9 +348,7 @@ def controller_step(gains: Gains, consts: Constants, cfg: ControllerConfig,
     kx = generalized_gaussian(x, consts.centres, shape.sigma, shape.gamma)  # Eq. 14
     delta_hat = obs.w @ kx  # Eq. 13
 
-    # Step 5: ideal model input (Eq. 27, 32).
-    e_star = y_star - ref.r  # Eq. 27
-    de_star = v_star - ref.dr
+    # Step 5: ideal model input (Eq. 32).
     f_u_star = cfg.m / gains.p3 * (-gains.p1 * e_star - gains.p2 * de_star) - f0(cfg, y_star, v_star) + cfg.m * ref.ddr
     a_star = (f0(cfg, y_star, v_star) + f_u_star) / cfg.m  # Eq. 3
     dde_star = a_star - ref.ddr  # Eq. 28
@@ -343,9 +375,9 @@ def controller_step(gains: Gains, consts: Constants, cfg: ControllerConfig,
         v_hat=obs.v_hat + T * ((f0(cfg, obs.y_hat, obs.v_hat) + delta_hat + f_u) / cfg.m + v2),
         w=obs.w + T * v3)
 
-    yv_star = consts.ideal_Ad @ jnp.stack([y_star, v_star]) + consts.ideal_Bd * f_u_star
+    q = jnp.stack([e_star, de_star] if cfg.ideal_model == "exact" else [y_star, v_star])
     new = ControllerState(
-        k=state.k + 1, y_star=yv_star[0], v_star=yv_star[1], observer=observer, shape=shape,
+        k=state.k + 1, ideal=consts.ideal_Ad @ q + consts.ideal_Bd * f_u_star, observer=observer, shape=shape,
         diff_y=diff_y, diff_e=diff_e, s_prev=s,
         f_q=state.f_q + T * state.df_q + 0.5 * T**2 * ddf_q, df_q=state.df_q + T * ddf_q,
         i_model=i_des)

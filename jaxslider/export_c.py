@@ -60,7 +60,7 @@ HEADER = """\
 
 typedef struct {
     long long k;                            /* periods done; 0: the next sample initialises */
-    double y_star, v_star;                  /* ideal model (Eq. 3) [m, m/s] */
+    double ideal[2];                        /* ideal model (Eq. 3): (e*, e*') if IDEAL_EXACT, else (y*, y*') [m, m/s] */
     double y_hat, v_hat;                    /* KLMS observer (Eq. 20) [m, m/s] */
     double w[JAXSLIDER_CTRL_N];             /* kernel weights [N] */
     double sh_count, sh_mean[2], sh_m2, sh_m4, sh_sigma, sh_gamma; /* shape statistics (Sec. 5.3) */
@@ -112,6 +112,7 @@ SOURCE = """\
 #define COMPENSATION @COMPENSATION@
 #define CONSISTENT @CONSISTENT@ /* surface: 1 consistent (PAPER-NOTES 1), 0 literal Eq. 29 */
 #define IDEAL_FROM_REFERENCE @IDEAL_FROM_REFERENCE@ /* ideal model starts at r(0) (1) or at the first sample (0) */
+#define IDEAL_EXACT @IDEAL_EXACT@ /* ideal model: 1 closed loop of Eq. 3 + 32 on (e*, e*'), 0 Eq. 3 with f_u* held */
 /* kernel normalisation and dictionary (Eq. 14-16, 25) */
 #define OFF_Y @OFF_Y@
 #define OFF_V @OFF_V@
@@ -146,9 +147,10 @@ static const double cy[N] = {
 static const double cv[N] = {
 @CV@
 };
-/* exact ZOH of m y'' = f0(y, y') + f (Eq. 3) */
+/* ideal model over a period: IDEAL_EXACT closed loop of Eq. 3 + 32 (ibd = 0), else ZOH of Eq. 3 */
 static const double iad[2][2] = {@IAD@};
 static const double ibd[2] = {@IBD@};
+static const double dramp[3] = {@DRAMP@}; /* differentiator state before a first sample on x = t */
 /* exact ZOH of the 3rd-order state-variable differentiator */
 static const double fad[3][3] = {@FAD@};
 static const double fbd[3] = {@FBD@};
@@ -246,20 +248,20 @@ static void reference(long long k, double t, double *r, double *dr, double *ddr)
     }
 }
 
-static void differentiate(double z[3], double x, int first)
+/* first: start in the steady state on the ramp through x with slope dx0 */
+static void differentiate(double z[3], double x, int first, double dx0)
 {
     double z0 = z[0], z1 = z[1], z2 = z[2];
     if (first) {
-        z0 = x;
-        z1 = 0.0 * x;
-        z2 = 0.0 * x;
+        z0 = x + dx0 * dramp[0];
+        z1 = 0.0 * x + dx0 * dramp[1];
+        z2 = 0.0 * x + dx0 * dramp[2];
     }
     if (!FILTERED) {
         double d1 = (x - z0) / DT;
-        double d2 = first ? 0.0 : (d1 - z1) / DT;
         z[0] = x;
         z[1] = d1;
-        z[2] = d2;
+        z[2] = (d1 - z1) / DT;
     } else {
         int i;
         double n[3];
@@ -275,7 +277,7 @@ void jaxslider_ctrl_init(jaxslider_ctrl_t *c)
 {
     int i;
     c->k = 0;
-    c->y_star = c->v_star = 0.0;
+    c->ideal[0] = c->ideal[1] = 0.0;
     c->y_hat = c->v_hat = 0.0;
     for (i = 0; i < N; i++) {
         c->w[i] = 0.0;
@@ -299,29 +301,37 @@ double jaxslider_ctrl_step(jaxslider_ctrl_t *c, double y_meas)
 {
     const double T = DT;
     const int first = c->k == 0;
-    double r, dr, ddr, y_star, v_star, v_meas, e, de, dde_meas, x0, x1, sigma, gamma;
+    double r, dr, ddr, q0, q1, y_star, v_star, v_meas, e, de, dde_meas, x0, x1, sigma, gamma;
     double rk, delta_hat, kk, e_star, de_star, f0s, f_u_star, a_star, dde_star, s, ds, ddf_q;
     double comp, f_u, phi, i_des, u, ey, ev, v1, v2, denom, y_hat, v_hat;
     int i;
 
     reference(c->k, (double)c->k * T, &r, &dr, &ddr);
     if (first) {
-        if (IDEAL_FROM_REFERENCE) {
-            c->y_star = r;
-            c->v_star = dr;
-        } else {
-            c->y_star = y_meas;
-            c->v_star = 0.0;
-        }
+        double y0_star = IDEAL_FROM_REFERENCE ? r : y_meas, v0_star = IDEAL_FROM_REFERENCE ? dr : 0.0 * y_meas;
+        q0 = IDEAL_EXACT ? y0_star - r : y0_star;
+        q1 = IDEAL_EXACT ? v0_star - dr : v0_star;
+    } else {
+        q0 = c->ideal[0];
+        q1 = c->ideal[1];
     }
-    y_star = c->y_star;
-    v_star = c->v_star;
+    if (IDEAL_EXACT) { /* q = (e*, e*') (Eq. 27) */
+        e_star = q0;
+        de_star = q1;
+        y_star = r + e_star;
+        v_star = dr + de_star;
+    } else { /* q = (y*, y*') */
+        y_star = q0;
+        v_star = q1;
+        e_star = y_star - r;
+        de_star = v_star - dr;
+    }
 
-    /* Steps 1-2: position and its derivatives */
-    differentiate(c->diff_y, y_meas, first);
+    /* Steps 1-2: position and its derivatives (e starts with e' = -y*': y starts at rest) */
+    differentiate(c->diff_y, y_meas, first, 0.0);
     v_meas = c->diff_y[1];
     e = y_meas - y_star; /* Eq. 4 */
-    differentiate(c->diff_e, e, first);
+    differentiate(c->diff_e, e, first, -v_star);
     de = c->diff_e[1];
     dde_meas = c->diff_e[2];
 
@@ -377,9 +387,7 @@ double jaxslider_ctrl_step(jaxslider_ctrl_t *c, double y_meas)
         kk += c->kx[i] * c->kx[i];
     }
 
-    /* Step 5: ideal model input (Eq. 27, 32) */
-    e_star = y_star - r;
-    de_star = v_star - dr;
+    /* Step 5: ideal model input (Eq. 32) */
     f0s = f0(y_star, v_star);
     f_u_star = M_NOM / G_P3 * (-G_P1 * e_star - G_P2 * de_star) - f0s + M_NOM * ddr;
     a_star = (f0s + f_u_star) / M_NOM; /* Eq. 3 */
@@ -418,8 +426,15 @@ double jaxslider_ctrl_step(jaxslider_ctrl_t *c, double y_meas)
     c->y_hat = y_hat + T * (v_hat + v1);
     c->v_hat = v_hat + T * ((f0(y_hat, v_hat) + delta_hat + f_u) / M_NOM + v2);
 
-    c->y_star = iad[0][0] * y_star + iad[0][1] * v_star + ibd[0] * f_u_star;
-    c->v_star = iad[1][0] * y_star + iad[1][1] * v_star + ibd[1] * f_u_star;
+    if (IDEAL_EXACT) {
+        q0 = e_star;
+        q1 = de_star;
+    } else {
+        q0 = y_star;
+        q1 = v_star;
+    }
+    c->ideal[0] = iad[0][0] * q0 + iad[0][1] * q1 + ibd[0] * f_u_star;
+    c->ideal[1] = iad[1][0] * q0 + iad[1][1] * q1 + ibd[1] * f_u_star;
     c->k += 1;
     c->s_prev = s;
     c->f_q = c->f_q + T * c->df_q + HALF_DT2 * ddf_q;
@@ -469,7 +484,7 @@ def c_sources(obj: dict, source: str = "") -> dict[str, str]:
                A_HAT=_c(ctl.a_hat), B_HAT=_c(ctl.b_hat), K_HAT=_c(ctl.k_hat), ELEC_A=_c(ctl.elec_a),
                F2V={"deadbeat": 0, "static": 1, "none": 2}[ctl.f2v], FILTERED=int(ctl.differentiator == "filtered"),
                COMPENSATION=int(ctl.compensation), CONSISTENT=int(ctl.surface == "consistent"),
-               IDEAL_FROM_REFERENCE=int(ctl.ideal_init == "reference"),
+               IDEAL_FROM_REFERENCE=int(ctl.ideal_init == "reference"), IDEAL_EXACT=int(ctl.ideal_model == "exact"),
                OFF_Y=_c(ctl.offset[0]), OFF_V=_c(ctl.offset[1]), SCALE_Y=_c(ctl.scale[0]), SCALE_V=_c(ctl.scale[1]),
                EPS_NORM=_c(ctl.eps_norm), ADAPT_SIGMA=int(ctl.adapt_sigma), ADAPT_GAMMA=int(ctl.adapt_gamma),
                PRIOR_COUNT=_c(ctl.prior_count), MIN_RATE=_c(ctl.min_rate),
@@ -479,7 +494,7 @@ def c_sources(obj: dict, source: str = "") -> dict[str, str]:
                REF_AW2=_c(ref.Aw2), REF_WDT=_c(ref.wdt), REF_OFFSET=_c(ref.offset), REF_D=_c(ref.distance),
                REF_T=_c(ref.move_time), REF_T2=_c(ref.T2), REF_START=_c(ref.start), REF_END=_c(ref.end),
                CY=rows(ctl._cy), CV=rows(ctl._cv), IAD=mat(ctl.ideal_Ad), IBD=vec(ctl.ideal_Bd),
-               FAD=mat(ctl.filt_Ad), FBD=vec(ctl.filt_Bd))
+               FAD=mat(ctl.filt_Ad), FBD=vec(ctl.filt_Bd), DRAMP=vec(ctl.diff_ramp))
     return {HEADER_NAME: _fill(HEADER, common), SOURCE_NAME: _fill(SOURCE, src)}
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from . import strictload
 from .atomic import atomic_write
-from .controller import CENTRES, MAX_CENTRES, DIFFERENTIATORS, FORCE_TO_VOLTAGE, IDEAL_INIT, SURFACES, ControllerConfig, dictionary
+from .controller import CENTRES, MAX_CENTRES, DIFFERENTIATORS, FORCE_TO_VOLTAGE, IDEAL_INIT, IDEAL_MODELS, SURFACES, ControllerConfig, dictionary
 from .gains import GAIN_SPECS, Gains, make_gains
 from .kernel import ShapeConfig
 from .ranges import Range
@@ -82,6 +82,8 @@ CONTROLLER_LAYOUT = {
     "compensation": Field("bool", doc="subtract K* Delta_hat in f_u (Eq. 33)"),
     "surface": Field("enum", allowed=SURFACES, doc="'consistent' (PAPER-NOTES 1) or 'literal' (Eq. 29 as printed)"),
     "ideal_init": Field("enum", allowed=IDEAL_INIT, doc="ideal model starts at r(0) ('reference') or at the first sample at rest ('plant')"),
+    "ideal_model": Field("enum", allowed=IDEAL_MODELS,
+                         doc="ideal model over a period: 'exact' (closed loop of Eq. 3 + 32, designed poles) or 'zoh' (Eq. 3 open loop, f_u* held)"),
     "kernel": {
         "recipe": Field("enum", allowed=CENTRES, doc="how the centres were made: 'grid' or 'normal' (N(0,1) draws)"),
         "n_centres": Field("integer", Range("-", 1.0, _INF, low_open=False, integer=True), doc="number of centres N (a perfect square for 'grid')"),
@@ -129,7 +131,8 @@ _CONTROLLER_MAP = {
     "R": ("force_to_voltage", "R"), "L": ("force_to_voltage", "L"), "a_hat": ("force_to_voltage", "a_hat"),
     "b_hat": ("force_to_voltage", "b_hat"), "k_hat": ("force_to_voltage", "k_hat"),
     "force_to_voltage": ("force_to_voltage", "mode"), "surface": ("surface",), "differentiator": ("differentiator",),
-    "compensation": ("compensation",), "ideal_init": ("ideal_init",), "centres": ("kernel", "recipe"),
+    "compensation": ("compensation",), "ideal_init": ("ideal_init",), "ideal_model": ("ideal_model",),
+    "centres": ("kernel", "recipe"),
     "n_centres": ("kernel", "n_centres"), "grid_extent": ("kernel", "grid_extent"), "centre_seed": ("kernel", "centre_seed"),
     "state_offset": ("kernel", "state_offset"), "state_scale": ("kernel", "state_scale"), "eps_norm": ("kernel", "eps_norm"),
     "shape": ("shape",),

@@ -136,8 +136,12 @@ def ipow(x: float, n: int) -> float:
     return acc
 
 
-def ideal_model_matrices(m, c, k, dt):
-    """Exact ZOH of m y'' = -c y' - k y + f (controller.ideal_model_matrices)."""
+def ideal_model_matrices(mode, g, m, c, k, dt):
+    """The ideal model over one period (controller.ideal_model_matrices): 'exact', the closed loop
+    of Eq. 3 + 32 on (e*, e*'), Bd = 0; 'zoh', Eq. 3 open loop on (y*, y*') with f_u* held."""
+    if mode == "exact":
+        A = np.array([[0.0, 1.0], [-g["p1"] / g["p3"], -g["p2"] / g["p3"]]])
+        return scipy.linalg.expm(A * dt), np.zeros(2)
     A = np.array([[0.0, 1.0, 0.0], [-k / m, -c / m, 1.0 / m], [0.0, 0.0, 0.0]])
     E = scipy.linalg.expm(A * dt)
     return E[:2, :2].copy(), E[:2, 2].copy()
@@ -148,6 +152,15 @@ def filter_matrices(w, dt):
     A = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [-w**3, -3 * w**2, -3 * w, w**3], [0.0, 0.0, 0.0, 0.0]])
     E = scipy.linalg.expm(A * dt)
     return E[:3, :3].copy(), E[:3, 3].copy()
+
+
+def ramp_state(differentiator, fA, w, dt):
+    """The differentiator's state just before the sample at t = 0 on x = t (controller.ramp_state)."""
+    if differentiator == "difference":
+        return np.array([-dt, 1.0, 0.0])
+    D = np.array([1.0, w, w * w])
+    Ab = fA * D[None, :] / D[:, None]
+    return dt * D * np.linalg.solve(Ab - np.eye(3), np.array([1.0, 0.0, 0.0]))
 
 
 class ReferenceGen:
@@ -204,6 +217,7 @@ class Controller:
         self.compensation = _bool(obj, C + "compensation")
         self.surface = _str(obj, C + "surface", ("consistent", "literal"))
         self.ideal_init = _str(obj, C + "ideal_init", ("reference", "plant"))
+        self.ideal_model = _str(obj, C + "ideal_model", ("exact", "zoh"))
         kn = C + "kernel."
         off, scl = _get(obj, kn + "state_offset"), _get(obj, kn + "state_scale")
         if not (isinstance(off, list) and len(off) == 2 and isinstance(scl, list) and len(scl) == 2):
@@ -231,12 +245,14 @@ class Controller:
         self.centres = centres
         self._cy = np.ascontiguousarray(centres[:, 0])
         self._cv = np.ascontiguousarray(centres[:, 1])
-        self.ideal_Ad, self.ideal_Bd = ideal_model_matrices(self.m, self.c, self.k, self.dt)
+        self.ideal_Ad, self.ideal_Bd = ideal_model_matrices(self.ideal_model, self.g, self.m, self.c, self.k, self.dt)
         if self.differentiator == "filtered":
             self.filt_Ad, self.filt_Bd = filter_matrices(self.g["omega_f"], self.dt)
         else:
             self.filt_Ad, self.filt_Bd = np.eye(3), np.zeros(3)
         self._fA, self._fB = self.filt_Ad.tolist(), self.filt_Bd.tolist()
+        self.diff_ramp = ramp_state(self.differentiator, self.filt_Ad, self.g["omega_f"], self.dt)
+        self._ramp = self.diff_ramp.tolist()
         self._iA, self._iB = self.ideal_Ad.tolist(), self.ideal_Bd.tolist()
         self.elec_a = math.exp(-self.R * self.dt / self.L)
         self._half_t2 = 0.5 * self.dt**2
@@ -260,7 +276,7 @@ class Controller:
         """Back to the state of controller.controller_init (the next step is period 0)."""
         g = self.g
         self.k_count = 0
-        self.y_star = self.v_star = 0.0
+        self.ideal = (0.0, 0.0)  # (e*, e*') for 'exact', (y*, y*') for 'zoh' (ControllerState.ideal)
         self.y_hat = self.v_hat = 0.0
         self.w.fill(0.0)
         self._gfac, self._gamma_cached = self.gfac0, g["gamma0"]
@@ -275,15 +291,15 @@ class Controller:
         self.s_prev = self.f_q = self.df_q = self.i_model = 0.0
         # outputs of the last step
         self.u = self.f_u = self.f_u_star = self.delta_hat = self.s = self.ds = 0.0
-        self.e = self.sigma = self.gamma = 0.0
+        self.y_star = self.e = self.sigma = self.gamma = 0.0
 
-    def _differentiate(self, z, x, first):
-        if first:
-            z = [x, 0.0 * x, 0.0 * x]
+    def _differentiate(self, z, x, first, dx0=0.0):
+        if first:  # the steady state on the ramp through x with slope dx0
+            rz = self._ramp
+            z = [x + dx0 * rz[0], 0.0 * x + dx0 * rz[1], 0.0 * x + dx0 * rz[2]]
         if self.differentiator == "difference":
             d1 = (x - z[0]) / self.dt
-            d2 = 0.0 if first else (d1 - z[1]) / self.dt
-            return [x, d1, d2]
+            return [x, d1, (d1 - z[1]) / self.dt]
         A, B = self._fA, self._fB
         return [A[i][0] * z[0] + A[i][1] * z[1] + A[i][2] * z[2] + B[i] * x for i in range(3)]
 
@@ -345,17 +361,22 @@ class Controller:
         first = self.k_count == 0
         r, dr, ddr = self.reference(self.k_count, self.k_count * T)
         if first:
-            if self.ideal_init == "reference":
-                self.y_star, self.v_star = r, dr
-            else:
-                self.y_star, self.v_star = y_meas, 0.0
-        y_star, v_star = self.y_star, self.v_star
+            y0_star, v0_star = (r, dr) if self.ideal_init == "reference" else (y_meas, 0.0 * y_meas)
+            q = (y0_star - r, v0_star - dr) if self.ideal_model == "exact" else (y0_star, v0_star)
+        else:
+            q = self.ideal
+        if self.ideal_model == "exact":  # q = (e*, e*')
+            e_star, de_star = q
+            y_star, v_star = r + e_star, dr + de_star
+        else:  # q = (y*, y*')
+            y_star, v_star = q
+            e_star, de_star = y_star - r, v_star - dr
 
-        # Steps 1-2
+        # Steps 1-2 (e starts with e' = -y*': y starts at rest)
         diff_y = self._differentiate(self.diff_y, y_meas, first)
         v_meas = diff_y[1]
         e = y_meas - y_star  # Eq. 4
-        diff_e = self._differentiate(self.diff_e, e, first)
+        diff_e = self._differentiate(self.diff_e, e, first, -v_star)
         de, dde_meas = diff_e[1], diff_e[2]
 
         # Step 3: kernel shape
@@ -369,8 +390,6 @@ class Controller:
         delta_hat = float(np.dot(self.w, kx))  # Eq. 13
 
         # Step 5: ideal model input
-        e_star = y_star - r
-        de_star = v_star - dr
         f0s = self.f0(y_star, v_star)
         f_u_star = self.m / g["p3"] * (-g["p1"] * e_star - g["p2"] * de_star) - f0s + self.m * ddr  # Eq. 32
         a_star = (f0s + f_u_star) / self.m
@@ -412,14 +431,14 @@ class Controller:
         self.v_hat = v_hat + T * ((self.f0(y_hat, v_hat) + delta_hat + f_u) / self.m + v2)
 
         Ad, Bd = self._iA, self._iB
-        self.y_star = Ad[0][0] * y_star + Ad[0][1] * v_star + Bd[0] * f_u_star
-        self.v_star = Ad[1][0] * y_star + Ad[1][1] * v_star + Bd[1] * f_u_star
+        q0, q1 = (e_star, de_star) if self.ideal_model == "exact" else (y_star, v_star)
+        self.ideal = (Ad[0][0] * q0 + Ad[0][1] * q1 + Bd[0] * f_u_star, Ad[1][0] * q0 + Ad[1][1] * q1 + Bd[1] * f_u_star)
         self.k_count += 1
         self.diff_y, self.diff_e, self.s_prev = diff_y, diff_e, s
         self.f_q, self.df_q = self.f_q + T * self.df_q + self._half_t2 * ddf_q, self.df_q + T * ddf_q
         self.i_model = i_des
         self.u, self.f_u, self.f_u_star, self.delta_hat, self.s, self.ds = u, f_u, f_u_star, delta_hat, s, ds
-        self.e, self.sigma, self.gamma = e, sigma, gamma
+        self.y_star, self.e, self.sigma, self.gamma = y_star, e, sigma, gamma
         return u
 
     def run(self, y_meas_seq) -> np.ndarray:

@@ -111,12 +111,16 @@ VARIANTS = {
     "static": dict(force_to_voltage="static"),
     "none": dict(force_to_voltage="none"),
     "plant init": dict(ideal_init="plant"),
+    "zoh": dict(ideal_model="zoh"),
+    "zoh plant init": dict(ideal_model="zoh", ideal_init="plant"),
+    "filtered sine": dict(differentiator="filtered"),
     "no compensation": dict(compensation=False),
     "adapt": dict(shape=js.get_preset("paper").config.controller.shape._replace(adapt_sigma=True, adapt_gamma=True)),
     "normal centres": dict(centres="normal", n_centres=37, centre_seed=5),
 }
 REFS = {"sine": js.Reference(kind="sine", amplitude=3e-4, offset=1e-4, freq=3.0),
         "scurve": js.Reference(kind="scurve", start=0.2, move_time=0.4, distance=-1e-3)}
+VARIANT_REFS = {"filtered sine": REFS["sine"]}  # the filter starts on the ramp of slope -r'(0)
 
 
 @pytest.fixture(scope="module")
@@ -131,7 +135,7 @@ def test_every_branch_reproduces_the_numpy_loop(tmp_path, paper_y, name):
     if name == "adapt":
         gains = gains._replace(eta_gamma=np.float64(100.0))
     cfg = _ctrl(**VARIANTS.get(name, {}))
-    ref = REFS.get(name, js.Reference())
+    ref = REFS.get(name, VARIANT_REFS.get(name, js.Reference()))
     obj = gains_file_dict(gains, cfg, ref, {})
     u_c = run_driver(build(tmp_path, obj), "ctrl", paper_y, tmp_path)
     np_ctrl = realtime.Controller.from_dict(obj)

@@ -41,9 +41,10 @@ def _all_finite(traj):
 
 
 @functools.lru_cache(maxsize=None)
-def nominal_setup(ideal_init, dt):
+def nominal_setup(ideal_init, dt, ideal_model="exact"):
     """Nominal plant (Delta = 0), compensation and switching off, constant reference, offset Y0."""
-    p = presets.with_controller(presets.nominal(), compensation=False, dt=dt, ideal_init=ideal_init)
+    p = presets.with_controller(presets.nominal(), compensation=False, dt=dt, ideal_init=ideal_init,
+                                ideal_model=ideal_model)
     z = jnp.asarray(0.0, jnp.float64)  # strongly typed like the preset gains: no retrace
     gains = p.gains._replace(K1=z, K2=z, Delta_bar=z)
     cfg = dataclasses.replace(p.config, y0=Y0, duration=SHORT, reference=STILL)
@@ -51,8 +52,8 @@ def nominal_setup(ideal_init, dt):
 
 
 @functools.lru_cache(maxsize=None)
-def nominal_run(ideal_init, dt):
-    return simulate(*nominal_setup(ideal_init, dt))
+def nominal_run(ideal_init, dt, ideal_model="exact"):
+    return simulate(*nominal_setup(ideal_init, dt, ideal_model))
 
 
 def test_plant_error_follows_designed_dynamics():
@@ -74,12 +75,15 @@ def test_plant_error_follows_designed_dynamics():
     assert errs[-1] < 0.025 * Y0, errs  # ~700 dt Y0: 1.8 % of Y0 at 25 us
 
 
-def test_ideal_model_follows_designed_dynamics():
-    """e* = y* - r obeys p3 e*'' + p2 e*' + p1 e* = 0 from e*(0) = Y0 (ideal model starts at the sample)."""
-    errs = []
+@pytest.mark.parametrize("ideal_model", ["exact", "zoh"])
+def test_ideal_model_follows_designed_dynamics(ideal_model):
+    """e* = y* - r obeys p3 e*'' + p2 e*' + p1 e* = 0 from e*(0) = Y0 (ideal model starts at the sample):
+    to rounding with 'exact' (the closed loop discretised exactly), to first order in dt with 'zoh'
+    (Eq. 3 open loop with f_u* held: discrete poles at -226 and -284 rad/s instead of -250, -250)."""
+    errs, plant_errs = [], []
     for dt in DTS:
-        gains, _, _ = nominal_setup("plant", dt)
-        tr = nominal_run("plant", dt)
+        gains, _, _ = nominal_setup("plant", dt, ideal_model)
+        tr = nominal_run("plant", dt, ideal_model)
         t = np.asarray(tr.t)
         p1, p2, p3 = float(gains.p1), float(gains.p2), float(gains.p3)
         assert p2**2 == pytest.approx(4 * p1 * p3)  # Table 1: a double pole at -p2 / (2 p3) = -250
@@ -87,13 +91,21 @@ def test_ideal_model_follows_designed_dynamics():
         oracle = Y0 * (1 + a * t) * np.exp(-a * t)  # e*(0) = Y0, e*'(0) = 0
         es = np.asarray(tr.y_ideal - tr.r)
         errs.append(np.max(np.abs(es - oracle)))
-        # the plant starts on the ideal model and Delta = 0, so e = y - y* stays 0 up to the
-        # difference between RK4 and the exact ZOH ideal model (~(h sqrt(k/m))^5): far below 1e-6 Y0
-        assert np.max(np.abs(np.asarray(tr.y - tr.y_ideal))) < 1e-6 * Y0
-    errs = np.array(errs)
-    ratios = errs[:-1] / errs[1:]
-    assert np.all((ratios > 1.8) & (ratios < 2.2)), (errs, ratios)
-    assert errs[-1] < 2e-3 * Y0, errs
+        plant_errs.append(np.max(np.abs(np.asarray(tr.y - tr.y_ideal))))
+    errs, plant_errs = np.array(errs), np.array(plant_errs)
+    if ideal_model == "exact":
+        assert np.all(errs < 1e-12 * Y0), errs
+        # the plant starts on the ideal model and Delta = 0, but its force is held over the period
+        # while the ideal model's is not: e = y - y* is first order in dt (~1.8e-4 Y0 at 100 us)
+        ratios = plant_errs[:-1] / plant_errs[1:]
+        assert np.all((ratios > 1.8) & (ratios < 2.2)) and plant_errs[0] < 5e-4 * Y0, (plant_errs, ratios)
+    else:
+        ratios = errs[:-1] / errs[1:]
+        assert np.all((ratios > 1.8) & (ratios < 2.2)), (errs, ratios)
+        assert errs[-1] < 2e-3 * Y0, errs
+        # both the plant and this ideal model hold f over the period: e = y - y* stays 0 up to the
+        # difference between RK4 and the exact ZOH (~(h sqrt(k/m))^5): far below 1e-6 Y0
+        assert np.all(plant_errs < 1e-6 * Y0), plant_errs
 
 
 # ---- the paper preset: Figure 5's claims --------------------------------------------------

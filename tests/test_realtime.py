@@ -12,6 +12,7 @@ import subprocess
 import sys
 import textwrap
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ import pytest
 import jaxslider as js
 from jaxslider import kernel, realtime
 from jaxslider.gainsfile import write_gains_file
+from jaxslider.loop import step_inputs
 from jaxslider.presets import with_controller
 
 TOL = 1e-9
@@ -37,8 +39,13 @@ def gains_file(tmp_path, preset, name="g.json"):
     return path
 
 
-def replay(path, y_meas, signals=("u",)):
+def replay(path, y_meas, signals=("u",), ref_samples=None):
+    """Step the numpy controller through y_meas; ref_samples: (r, dr, ddr) arrays to use in place
+    of its own reference generator."""
     ctrl = realtime.Controller.from_json(path)
+    if ref_samples is not None:
+        rows = np.stack([np.asarray(a) for a in ref_samples], axis=1).tolist()
+        ctrl.reference = lambda k, t: tuple(rows[k])
     ctrl.reset()
     out = {s: np.empty(len(y_meas)) for s in signals}
     for i, y in enumerate(np.asarray(y_meas)):
@@ -87,6 +94,15 @@ def _variant(name):
         return with_controller(q._replace(config=dataclasses.replace(q.config, y0=2e-5)), ideal_init="plant")
     if name == "no compensation":
         return with_controller(_dur(p, 0.3), compensation=False)
+    if name in ("zoh ideal model", "zoh ideal model, plant init"):
+        q = _dur(p, 0.3)
+        if name.endswith("plant init"):
+            return with_controller(q._replace(config=dataclasses.replace(q.config, y0=2e-5)), ideal_model="zoh",
+                                   ideal_init="plant")
+        return with_controller(q, ideal_model="zoh")
+    if name == "filtered, sine reference":  # the filter starts on the ramp of slope -r'(0)
+        q = with_controller(_dur(p, 0.3), differentiator="filtered")
+        return q._replace(config=dataclasses.replace(q.config, reference=js.Reference(kind="sine", offset=5e-4)))
     if name == "shape adaptation":
         q = with_controller(_dur(p, 0.3), shape=shape._replace(adapt_sigma=True, adapt_gamma=True))
         return q._replace(gains=q.gains._replace(eta_gamma=jnp.asarray(100.0)))
@@ -102,14 +118,27 @@ def _variant(name):
 
 
 VARIANTS = ["filtered", "literal surface", "static conversion", "force output (nominal)", "ideal_init plant",
-            "no compensation", "shape adaptation", "normal centres", "sine reference", "scurve reference"]
+            "no compensation", "zoh ideal model", "zoh ideal model, plant init", "filtered, sine reference", "shape adaptation", "normal centres", "sine reference", "scurve reference"]
+
+
+def _jax_reference(preset, traj):
+    """The reference samples of the rollout, as XLA computed them (it contracts the S-curve's
+    polynomial into fused multiply-adds, so they differ from the generator's in the last bits at
+    ~1/6 of the periods; test_reference_generator_matches_reference_py bounds that difference)."""
+    inp = jax.jit(step_inputs, static_argnums=1)(preset.plant, preset.config, jax.random.PRNGKey(0))
+    assert np.array_equal(np.asarray(inp.r), np.asarray(traj.r))
+    return inp.r, inp.dr, inp.ddr
 
 
 @pytest.mark.parametrize("name", VARIANTS)
 def test_every_branch_matches_the_jax_simulation(tmp_path, name):
     preset = _variant(name)
     traj = js.simulate(*preset)
-    out = replay(gains_file(tmp_path, preset), traj.y_meas, ("u", "gamma", "sigma", "delta_hat"))
+    # With the exact ideal model y* = r, so e = y - r carries r's last bits into e'' and ds/dt: the
+    # S-curve law is compared on the rollout's own reference samples (the sine and Eq. 45 are
+    # generated bit-identically, in the phase form k (omega dt)).
+    ref_samples = _jax_reference(preset, traj) if name == "scurve reference" else None
+    out = replay(gains_file(tmp_path, preset), traj.y_meas, ("u", "gamma", "sigma", "delta_hat"), ref_samples)
     assert rel(out["u"], traj.u) <= TOL, rel(out["u"], traj.u)
     assert rel(out["gamma"], traj.gamma) <= 1e-12
     assert rel(out["sigma"], traj.sigma) <= 1e-12
