@@ -190,12 +190,13 @@ class Constants(NamedTuple):
 
 
 def ramp_state(cfg: ControllerConfig, fA, omega_f):
-    """The differentiator's steady state on the ramp x(t) = t, just before the sample at t = 0:
-    z with z -> (0, 1, 0) after that sample and along the ramp after it. (3,) [s, 1, 1/s].
+    """The differentiator's state just before the sample at t = 0 on the ramp x(t) = t, such that
+    the samples x_k = k dt find it in steady state (z_k = z_0 + (k dt, 0, 0)). (3,) [s, 1, 1/s].
 
-    'difference': (-dt, 1, 0) (the previous sample and slope). 'filtered': the fixed point of
-    z_{k+1} - z_k = (dt, 0, 0) = (fA - I) z_k + fB (k dt), i.e. dt (fA - I)^-1 e1, solved in the
-    balanced coordinates of `filter_matrices` (D = (1, w, w^2)).
+    'difference': (-dt, 1, 0), the previous sample and slope (the first output is (0, 1, 0)).
+    'filtered': the fixed point of (fA - I) z_k + fB (k dt) = (dt, 0, 0), i.e. dt (fA - I)^-1 e1,
+    solved in the balanced coordinates of `filter_matrices` (D = (1, w, w^2)); it holds the ZOH
+    filter's own steady-state lag on a ramp. fA: (3, 3); omega_f: () [rad/s].
     """
     if cfg.differentiator == "difference":
         return jnp.array([-cfg.dt, 1.0, 0.0])

@@ -54,9 +54,11 @@ def test_gradient_matches_central_differences_for_every_gain():
     gains, plant, _ = get_preset("paper")
     plant = plant._replace(ripple_amp=jnp.asarray(0.02), coulomb=jnp.asarray(0.005), coulomb_v=jnp.asarray(1e-3))
     gains = _g(gains, gamma1=1.0, gamma2=1.0, p_eps=0.5, G1=200.0, G2=200.0)
-    cfg = with_controller(get_preset("paper"), differentiator="filtered",
+    # the ideal model starts at the sample, 2 um off r(0): with ideal_init = reference the exact
+    # ideal model is y* = r, and p1-p3 (its poles) do not act (docs/model.md section 7)
+    cfg = with_controller(get_preset("paper"), differentiator="filtered", ideal_init="plant",
                           shape=ShapeConfig(adapt_gamma=True)).config
-    cfg = dataclasses.replace(cfg, duration=0.03)
+    cfg = dataclasses.replace(cfg, duration=0.03, y0=2e-6)
     obj = Objective(settle=0.01)
     real = realization_set(FIXED, plant, 0, 2)
     loss = jax.jit(lambda g: batch_loss(g, real, cfg, obj))
