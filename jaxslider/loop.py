@@ -51,7 +51,7 @@ MAX_PERIODS = 2**31 - 1  # lax.scan lengths and period indices are int32
 MAX_SUBSTEPS = 100  # n_substeps is unrolled in the compiled step (plant.rk4_period)
 MAX_UNROLL = 100  # lax.scan unroll: the compiled loop body grows with it
 MAX_DELAY = 1000  # as plant.PLANT_SPECS['delay']
-SIGNALS = 21  # float64 values kept per period and run: the Trajectory's 15 and the StepInputs' 6
+SIGNALS = 20  # float64 values kept per period and run: the Trajectory's 15 and the StepInputs' 5
 
 
 def _int_setting(name: str, v, low: int, high: int) -> int:
@@ -157,7 +157,6 @@ class StepInputs(NamedTuple):
     r: jnp.ndarray  # () reference [m]
     dr: jnp.ndarray  # () [m/s]
     ddr: jnp.ndarray  # () [m/s^2]
-    dddr: jnp.ndarray  # () [m/s^3]
     noise: jnp.ndarray  # () standard normal draw for the sensor
 
 
@@ -220,7 +219,7 @@ def step_inputs(plant: PlantParams, config: SimConfig, key) -> StepInputs:
     t = jnp.arange(n, dtype=jnp.float64) * config.controller.dt
     ref = config.reference(t)
     noise = jax.random.normal(key, (n,), jnp.float64)
-    return StepInputs(t, ref.r, ref.dr, ref.ddr, ref.dddr, noise)
+    return StepInputs(t, ref.r, ref.dr, ref.ddr, noise)
 
 
 def initial_state(gains: Gains, config: SimConfig) -> LoopState:

@@ -107,14 +107,14 @@ def test_3_too_many_periods_is_refused(tmp_path, capsys):
 def test_3_run_size_is_checked_before_allocating(tmp_path, capsys, monkeypatch):
     import jaxslider.loop as sim
     monkeypatch.setattr(sim, "memory_limit", lambda: 2**30)  # 1 GiB, whatever this machine has
-    # 5e6 periods x 2 runs x 21 signals x 8 bytes = 1.56 GiB
+    # 5e6 periods x 2 runs x 20 signals x 8 bytes = 1.49 GiB
     line = refused(capsys, ["simulate", *DUR, "--dt", "1e-8", "--out", tmp_path / "x.npz"], "5000000 periods",
                    "GiB", folder=tmp_path)
-    assert "1.56 GiB" in line and "1 GiB" in line
+    assert "1.49 GiB" in line and "1 GiB" in line
     cfg = SimConfig(duration=0.05, controller=ControllerConfig(dt=1e-8))
     with pytest.raises(ValueError, match="would hold 5000000 periods x 64 run"):
         sim.check_run_size(cfg, 64, limit=2**30)
-    sim.check_run_size(cfg, 1, limit=2**30)  # 0.78 GiB fits
+    sim.check_run_size(cfg, 1, limit=2**30)  # 0.75 GiB fits
 
 
 # 4 ------------------------------------------------------------------------------------------------

@@ -110,7 +110,13 @@ def _grads(gains, real, cfg, obj, broadcast):
 
 def test_smoothed_quantiser_makes_the_gradient_independent_of_rounding(realistic_short):
     gains, plant, cfg, real = realistic_short
-    cfg = dataclasses.replace(cfg, duration=0.5)
+    # The two gradients below differ by rounding only; the quantiser turns a last-bit difference in
+    # the stage's position into a whole quantum. With the exact ideal model (y* = r, no gains-
+    # dependent ideal-model state) this run gives the quantised pair too few such differences to
+    # show it (measured: 1.5e-11 relative on K1, against 3.3e-10 smoothed); the held-force ('zoh')
+    # ideal model, whose y* is computed from the gains, still does.
+    cfg = dataclasses.replace(cfg, duration=0.5,
+                              controller=dataclasses.replace(cfg.controller, ideal_model="zoh"))
     obj = Objective()
     smooth = Realizations(smooth_quantiser(real.plants), real.keys)
     np.testing.assert_allclose(np.asarray(smooth.plants.noise_std) ** 2,
