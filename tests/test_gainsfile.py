@@ -297,15 +297,19 @@ def test_provenance_defaults(tmp_path):
 
 
 def test_a_file_written_before_a_key_was_added_reads_as_it_ran(tmp_path):
-    """controller.shape.statistic was added to jaxslider.gains/1 later (issue 14 item 4): a file
-    without it ran the pooled statistic, and is read so (here and by the numpy real loop)."""
+    """controller.shape.statistic and controller.ideal_model were added to jaxslider.gains/1 later
+    (issue 14 items 3, 4): a file without them ran the pooled statistic and the open-loop ZOH ideal
+    model, and is read so (here and by the numpy real loop); other missing keys are refused."""
     from jaxslider import realtime
     obj = preset_obj("paper")
-    del obj["controller"]["shape"]["statistic"]
+    del obj["controller"]["shape"]["statistic"], obj["controller"]["ideal_model"]
     path = tmp_path / "old.json"
     path.write_text(json.dumps(obj))
-    assert read_gains_file(path).controller.shape.statistic == "pooled"
-    assert realtime.Controller.from_json(path).statistic == "pooled"
+    gf, ctl = read_gains_file(path), realtime.Controller.from_json(path)
+    assert gf.controller.shape.statistic == ctl.statistic == "pooled"
+    assert gf.controller.ideal_model == ctl.ideal_model == "zoh"
     obj["controller"]["shape"]["statistic"] = "component"
+    obj["controller"]["ideal_model"] = "exact"
     path.write_text(json.dumps(obj))
     assert read_gains_file(path).controller.shape.statistic == "component"
+    assert read_gains_file(path).controller.ideal_model == "exact"
