@@ -360,3 +360,14 @@ def test_tuned_gamma0_is_bounded_below_by_1():
     assert default_bounds(cfg)["gamma0"] == (1.0, 8.0)
     cfg = with_controller(get_preset("paper"), shape=ShapeConfig(gamma_min=1.5)).config
     assert default_bounds(cfg)["gamma0"] == (1.5, 8.0)
+
+
+def test_ideal_model_poles_are_frozen_where_they_cannot_act():
+    """With the exact ideal model started on r (the default), y* = r (tests/test_ideal_model.py): p1-p3
+    have no effect, so tune does not spend iterations on them; they are tuned where they act."""
+    from tuning.job import default_frozen
+    cfg = get_preset("realistic").config
+    assert {"p1", "p2", "p3"} <= set(default_frozen(cfg))
+    for change in ({"ideal_init": "plant"}, {"ideal_model": "zoh"}):
+        c = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, **change))
+        assert not {"p1", "p2", "p3"} & set(default_frozen(c)), change

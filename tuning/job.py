@@ -45,6 +45,9 @@ def default_frozen(config) -> tuple[str, ...]:
         frozen.append("omega_f")
     if not config.controller.shape.adapt_gamma:
         frozen.append("eta_gamma")
+    c = config.controller
+    if c.ideal_model == "exact" and c.ideal_init == "reference":
+        frozen += ["p1", "p2", "p3"]  # the exact ideal model started on r is y* = r: its poles do not act
     return tuple(frozen)
 
 
