@@ -38,10 +38,7 @@ class CompareResult(NamedTuple):
     def plot(self, path=None):
         """Four panels: y measured and replayed; the residual; its spectrum against the noise level;
         u logged and simulated in closed loop (or the replayed input). Saved as PNG if path is given."""
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        from scipy.signal import welch
+        import matplotlib.pyplot as plt  # no backend switch: a notebook keeps showing figures
         rp, dt = self.replay, self.log.dt
         t = self.log.signals["t"][rp.index]
         fig, ax = plt.subplots(2, 2, figsize=(12, 7.5))
