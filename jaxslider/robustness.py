@@ -424,3 +424,12 @@ def strip_timings(report: dict) -> dict:
     out["configurations"] = {name: {k: v for k, v in c.items() if k != "timings"}
                              for name, c in report["configurations"].items()}
     return out
+
+
+def robustness_study(preset: str = "realistic", **options):
+    """`jaxslider robustness` in one call, with the verb's defaults (256 realizations of the preset's
+    spec, every configuration, seed 0): keyword options as `commands.robustness.robustness` takes
+    them (stage, gains, spec, overrides, realizations, compare, seed, sampling, duration, ...).
+    Returns a `StudyResult`: `.report`, `.text`, `.plot(path=None)`, `.save(out, plot=..., samples=...)`."""
+    from .commands.robustness import robustness
+    return robustness(preset, **options)

@@ -117,8 +117,9 @@ def save(fig, f) -> None:
     fig.savefig(f, format="png", dpi=110)
 
 
-def figure(report, f, title: str | None = None) -> None:
-    """The three panels in one PNG, written to the file object or path f."""
+def figure(report, f=None, title: str | None = None):
+    """The three panels: written as PNG to the file object or path f and closed, or (f None) returned
+    as a matplotlib Figure (a notebook shows it)."""
     import matplotlib.pyplot as plt  # no backend switch: a notebook keeps showing figures
     n_params = len(report["spec"]["params"])
     n_cfg = len(_configs(report))
@@ -129,8 +130,11 @@ def figure(report, f, title: str | None = None) -> None:
     sensitivity_plot(fig.add_subplot(gs[2]), report)
     fig.suptitle(f"{title or 'jaxslider robustness'}: {_subtitle(report)}", fontsize=11)
     fig.subplots_adjust(left=0.05, right=0.98, top=0.9, bottom=0.1)
+    if f is None:
+        return fig
     save(fig, f)
     plt.close(fig)
+    return None
 
 
 def single(report, which: str, f, names=None, title: str | None = None, dpi: int = 90) -> None:

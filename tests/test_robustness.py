@@ -199,3 +199,23 @@ def test_bad_input_is_refused_with_one_line(tmp_path, capsys, extra, pattern):
     assert len(lines) == 1, captured.err
     assert re.search(pattern, lines[0]), lines[0]
     assert not out.exists()
+
+
+def test_python_function_is_the_verb(tmp_path):
+    """robustness_study(...) gives the report `jaxslider robustness` writes, bit for bit (timings
+    aside), with the same defaults; save() writes what the verb writes."""
+    from jaxslider import cli
+    from jaxslider.robustness import robustness_study, strip_timings
+    args = dict(realizations=3, duration=0.02, compare="paper,pid", seed=4)
+    res = robustness_study("realistic", no_progress=True, log=None, **args)
+    out = tmp_path / "cli.json"
+    assert cli.main(["robustness", "--preset", "realistic", "--realizations", "3", "--duration", "0.02", "--compare",
+                     "paper,pid", "--seed", "4", "--no-progress", "--out", str(out)]) == 0
+    assert strip_timings(json.loads(out.read_text())) == strip_timings(res.report)
+    assert "paper" in res.text and "pid" in res.text
+    written = res.save(str(tmp_path / "py.json"), plot=str(tmp_path / "py.png"))
+    assert written == [str(tmp_path / "py.json"), str(tmp_path / "py.png")] and (tmp_path / "py.png").stat().st_size > 1000
+    with pytest.raises(ValueError, match="unknown option 'realisations'"):
+        robustness_study(realisations=3)
+    with pytest.raises(ValueError, match="--realizations"):
+        robustness_study(realizations=0)

@@ -149,12 +149,8 @@ def _finite_or_none(obj):
     return obj
 
 
-def run(args) -> int:
-    # every output checked before the run: a bad one leaves nothing written
-    outputs = (("--out", args.out, ".json"), ("--plot", args.plot, ".png"), ("--samples", args.samples, ".npz"))
-    for option, path, ext in outputs:
-        check_output(option, path, ext)
-    check_distinct_outputs(*((o, p) for o, p, _ in outputs))
+def check_args(args) -> None:
+    """Check and normalise the numeric options in place (what the Python function and the verb share)."""
     args.realizations = _int_option("--realizations", args.realizations, 1, MAX_REALIZATIONS)
     if args.devices != "auto":
         args.devices = _int_option("--devices", args.devices, 1)
@@ -165,22 +161,50 @@ def run(args) -> int:
         raise _Error(f"--bound '{args.bound}' is not a number") from None
     if not (math.isfinite(args.bound) and args.bound > 0):
         raise _Error(f"--bound = {args.bound} must be finite and > 0 [m]")
-    if args.num_processes is not None:
-        args.num_processes = _int_option("--num-processes", args.num_processes, 1)
-    if args.process_id is not None:
-        args.process_id = _int_option("--process-id", args.process_id, 0)
-    multi = (args.coordinator, args.num_processes, args.process_id)
-    if any(v is not None for v in multi) and not all(v is not None for v in multi):
-        raise _Error("multi-host needs all of --coordinator, --num-processes and --process-id")
-    from ..robustness import cpu_cores
-    _cpu_devices(cpu_cores() if args.devices == "auto" else args.devices)
-    if args.coordinator:
-        import jax
-        jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes,
-                                   process_id=args.process_id)
+
+
+class StudyResult:
+    """A robustness study: `report` (the JSON dict), `raw` (per-realization parameters and metrics),
+    `text` (the table the verb prints), `plot(path)` and `save(out, plot=None, samples=None)`."""
+
+    def __init__(self, report: dict, raw: dict, title: str, seconds: float):
+        self.report, self.raw, self.title, self.seconds = report, raw, title, seconds
+
+    @property
+    def text(self) -> str:
+        return _table(self.report)
+
+    def plot(self, path=None):
+        """The CDF, error envelope and sensitivity figure (robustness_plots.figure): written as PNG
+        to path, or returned as a matplotlib Figure."""
+        from ..robustness_plots import figure
+        plotted, note = _plottable(self.report)
+        if plotted["configurations"]:
+            return figure(plotted, path, title=self.title)
+        return _note_figure(path, self.title, note)
+
+    def save(self, out: str, plot: str | None = None, samples: str | None = None) -> list:
+        """Write the report (JSON) and, if asked, the figure and the per-realization samples (npz):
+        all or nothing (atomic_write_many). Returns the paths written."""
+        from ..atomic import atomic_write_many
+        text = json.dumps(self.report, indent=1, allow_nan=False)
+        writes = [(out, lambda f: f.write(text + "\n"), False)]
+        if samples:
+            import numpy as np
+            arrays = {f"param_{k}": np.asarray(v) for k, v in self.raw["plants"].items()}
+            for cname, m in self.raw["metrics"].items():
+                arrays.update({f"{cname}_{k}": np.asarray(v) for k, v in m.items()})
+            writes.append((samples, lambda f: np.savez(f, **arrays), True))
+        if plot:
+            writes.append((plot, lambda f: self.plot(f), True))
+        atomic_write_many(writes)
+        return [w[0] for w in writes]
+
+
+def study(args, say=None) -> StudyResult | None:
+    """Run the study the (checked) arguments describe; None on a multi-host process other than 0."""
     import jax
 
-    from ..atomic import atomic_write_many
     from ..robustness import StudyConfig, run_study, study_keys
     from ..uncertainty import load_spec, sample_values
 
@@ -207,46 +231,77 @@ def run(args) -> int:
         sampled = sample_values(spec, preset.plant, study_keys(args.seed)[0], args.realizations, args.sampling)
     except ValueError as exc:  # SpecError: the spec's draws do not fit this plant; name the file
         raise _Error(f"{args.spec}: {exc}" if args.spec else str(exc)) from None
-    study = StudyConfig(error_bound=args.bound)
     main = jax.process_index() == 0
-    log = (lambda s: print(s, file=sys.stderr)) if main else None
+    say = say if main else None
     cfg = preset.config
-    if main:
-        print(f"robustness: {setup_label(args)}, {args.realizations} realizations x {len(configs)} configurations, "
-              f"{cfg.duration:g} s at {cfg.controller.dt:g} s, {args.devices} device(s), chunk {args.chunk}",
-              file=sys.stderr)
+    if say:
+        say(f"robustness: {setup_label(args)}, {args.realizations} realizations x {len(configs)} configurations, "
+            f"{cfg.duration:g} s at {cfg.controller.dt:g} s, {args.devices} device(s), chunk {args.chunk}")
     t0 = time.perf_counter()
-    report, raw = run_study(configs, preset.plant, spec, args.realizations, args.seed, study=study, chunk=args.chunk,
-                            n_devices=args.devices, method=args.sampling, progress=main and not args.no_progress,
-                            log=log, sampled=sampled)
-    report = {"preset": None if args.stage else args.preset, "stage_file": args.stage, "overrides": list(args.overrides), "gains_file": args.gains,
-              "spec_file": args.spec, **report}
-    report = _finite_or_none(report)
+    report, raw = run_study(configs, preset.plant, spec, args.realizations, args.seed,
+                            study=StudyConfig(error_bound=args.bound), chunk=args.chunk, n_devices=args.devices,
+                            method=args.sampling, progress=main and not args.no_progress, log=say, sampled=sampled)
+    report = {"preset": None if args.stage else args.preset, "stage_file": args.stage,
+              "overrides": list(args.overrides), "gains_file": args.gains, "spec_file": args.spec, **report}
     if not main:
+        return None
+    return StudyResult(_finite_or_none(report), raw, f"jaxslider robustness --{setup_label(args)}",
+                       time.perf_counter() - t0)
+
+
+def run(args) -> int:
+    # every output checked before the run: a bad one leaves nothing written
+    outputs = (("--out", args.out, ".json"), ("--plot", args.plot, ".png"), ("--samples", args.samples, ".npz"))
+    for option, path, ext in outputs:
+        check_output(option, path, ext)
+    check_distinct_outputs(*((o, p) for o, p, _ in outputs))
+    check_args(args)
+    if args.num_processes is not None:
+        args.num_processes = _int_option("--num-processes", args.num_processes, 1)
+    if args.process_id is not None:
+        args.process_id = _int_option("--process-id", args.process_id, 0)
+    multi = (args.coordinator, args.num_processes, args.process_id)
+    if any(v is not None for v in multi) and not all(v is not None for v in multi):
+        raise _Error("multi-host needs all of --coordinator, --num-processes and --process-id")
+    from ..robustness import cpu_cores
+    _cpu_devices(cpu_cores() if args.devices == "auto" else args.devices)
+    if args.coordinator:
+        import jax
+        jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes,
+                                   process_id=args.process_id)
+    res = study(args, say=lambda s: print(s, file=sys.stderr))
+    if res is None:
         return 0
-    text = json.dumps(report, indent=1, allow_nan=False)
-    writes = [(args.out, lambda f: f.write(text + "\n"), False)]  # all or nothing (atomic_write_many)
-    if args.samples:
-        import numpy as np
-        arrays = {f"param_{k}": np.asarray(v) for k, v in raw["plants"].items()}
-        for cname, m in raw["metrics"].items():
-            arrays.update({f"{cname}_{k}": np.asarray(v) for k, v in m.items()})
-        writes.append((args.samples, lambda f: np.savez(f, **arrays), True))
-    if args.plot:
-        from ..robustness_plots import figure
-        plotted, note = _plottable(report)
-        title = f"jaxslider robustness --{setup_label(args)}"
-        draw = (lambda f: figure(plotted, f, title=title)) if plotted["configurations"] else \
-            (lambda f: _note_figure(f, title, note))
-        writes.append((args.plot, draw, True))
-    atomic_write_many(writes)
-    _print_table(report)
-    print(f"wrote {args.out} ({time.perf_counter() - t0:.1f} s)")
-    for path, _, _ in writes[1:]:
+    written = res.save(args.out, plot=args.plot, samples=args.samples)
+    print(res.text)
+    print(f"wrote {args.out} ({res.seconds:.1f} s)")
+    for path in written[1:]:
         print(f"wrote {path}")
+    note = _plottable(res.report)[1]
     if args.plot and note:
         print(note, file=sys.stderr)
     return 0
+
+
+def robustness(preset: str = "realistic", *, stage: str | None = None, gains: str | None = None, spec: str | None = None,
+               overrides=(), log=print, **options) -> StudyResult:
+    """`jaxslider robustness` in one call, with its defaults: keyword `options` are the verb's options
+    by their Python names (realizations=256, compare='paper,tuned', seed=0, sampling, devices,
+    chunk, pid_gains, bound, duration, dt, y0, magnetics, no_progress). Returns a `StudyResult`
+    (`report`, `text`, `plot(path)`, `save(out, plot=..., samples=...)`). Raises ValueError naming
+    the first bad option."""
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    args = parser.parse_args(["robustness", "--out", "unused.json"])
+    args.preset, args.stage, args.gains, args.spec, args.overrides = preset, stage, gains, spec, list(overrides)
+    for k, v in options.items():
+        if k in ("out", "plot", "samples", "func", "coordinator", "num_processes", "process_id") or not hasattr(args, k):
+            raise ValueError(f"robustness: unknown option '{k}'")
+        setattr(args, k, v)
+    check_args(args)
+    from ..robustness import cpu_cores
+    _cpu_devices(cpu_cores() if args.devices == "auto" else args.devices)
+    return study(args, say=log)
 
 
 def _plottable(report):
@@ -261,25 +316,30 @@ def _plottable(report):
     return {**report, "configurations": kept}, note
 
 
-def _note_figure(f, title: str, note: str) -> None:
-    """The figure when no configuration has a realization left to draw: the note, as text."""
+def _note_figure(f, title: str, note: str):
+    """The figure when no configuration has a realization left to draw: the note, as text (PNG to f,
+    or the Figure if f is None)."""
     from matplotlib.figure import Figure
     fig = Figure(figsize=(8, 2.5))
     fig.suptitle(title)
     fig.text(0.5, 0.45, note.removeprefix("note: ").capitalize() + "\n(nothing to draw; see the report)",
              ha="center", va="center")
+    if f is None:
+        return fig
     fig.savefig(f, format="png", dpi=100)
+    return None
 
 
 def _fmt(v, scale=1.0):
     return "-" if v is None else f"{v * scale:.3g}"
 
 
-def _print_table(report) -> None:
-    print(f"{'configuration':<11}{'RMS mean':>10}{'p50':>9}{'p95':>9}{'p99':>9}{'worst':>9}"
-          f"{'max|e| p99':>11}{'max|u| p99':>11}{'sat':>7}{'div':>7}   (nm, V, fractions)")
+def _table(report) -> str:
+    lines = [f"{'configuration':<11}{'RMS mean':>10}{'p50':>9}{'p95':>9}{'p99':>9}{'worst':>9}"
+             f"{'max|e| p99':>11}{'max|u| p99':>11}{'sat':>7}{'div':>7}   (nm, V, fractions)"]
     for name, c in report["configurations"].items():
         r, e, u = c["tracking_rms"], c["max_abs_error"], c["max_abs_voltage"]
-        print(f"{name:<11}{_fmt(r['mean'], 1e9):>10}{_fmt(r['p50'], 1e9):>9}{_fmt(r['p95'], 1e9):>9}"
-              f"{_fmt(r['p99'], 1e9):>9}{_fmt(r['max'], 1e9):>9}{_fmt(e['p99'], 1e9):>11}{_fmt(u['p99']):>11}"
-              f"{c['saturated_fraction']:>7.3f}{c['diverged_fraction']:>7.3f}")
+        lines.append(f"{name:<11}{_fmt(r['mean'], 1e9):>10}{_fmt(r['p50'], 1e9):>9}{_fmt(r['p95'], 1e9):>9}"
+                     f"{_fmt(r['p99'], 1e9):>9}{_fmt(r['max'], 1e9):>9}{_fmt(e['p99'], 1e9):>11}{_fmt(u['p99']):>11}"
+                     f"{c['saturated_fraction']:>7.3f}{c['diverged_fraction']:>7.3f}")
+    return "\n".join(lines)
