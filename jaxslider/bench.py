@@ -215,7 +215,7 @@ class NumpyPlant:
         w = p["w_scale"] * (-(b * b) * self.sinh_kl * m.sinh(2 * k * y)
                             + 4 * (a * b + b * b) * self.sinh_kl2 * m.sinh(k * y))  # Eq. 9
         extra = (p["ripple_amp"] * m.sin(2 * math.pi * y / p["ripple_pitch"] + p["ripple_phase"])
-                 - p["coulomb"] * m.tanh(v / p["coulomb_v"])
+                 - p["coulomb"] * m.tanh(v / p["coulomb_v"]) - p["cable_k"] * y
                  + p["dist_const"] + p["dist_amp"] * m.sin(2 * math.pi * p["dist_freq"] * t))
         acc = (-p["c"] * v + phi * i - w + extra) / p["m"]  # Eq. 6
         di = (-p["R"] * i - phi * v + u) / p["L"]  # Eq. 7

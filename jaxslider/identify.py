@@ -48,13 +48,13 @@ from .stage import NOMINAL_FIELDS, Stage
 # driver limit, the delay (whole periods: compare fits with --set plant.delay=...), and the
 # sensor, whose noise level is estimated from the residual.
 FITTABLE = ("m", "c", "R", "L", "a_hat", "b_hat", "k_hat", "w_scale", "k_spring", "ripple_amp", "ripple_phase",
-            "coulomb", "dist_const", "dist_amp")
+            "coulomb", "cable_k", "dist_const", "dist_amp")
 # u -> y of the linearised voltage-driven stage is a / ((L s + R)(m s^2 + c s + k_w) + a^2 s): four
 # ratios of (m, c, R, L, a, k_w). With m (a scale) and R (an ohmmeter) measured on the bench, the
 # log determines the other four: c, L, a_hat and w_scale (the magnetic stiffness k_w).
 DEFAULT_FIT = ("c", "L", "a_hat", "w_scale")
 LINEAR_SCALE = {"w_scale": None, "ripple_amp": 1e-4, "ripple_phase": 1.0, "coulomb": 1e-4, "dist_const": 1e-4,
-                "dist_amp": 1e-4, "k_spring": 1.0, "b_hat": 1.0, "k_hat": 10.0, "c": 0.01}
+                "dist_amp": 1e-4, "k_spring": 1.0, "cable_k": 1.0, "b_hat": 1.0, "k_hat": 10.0, "c": 0.01}
 NULL_EIGENVALUE = 1e-9  # eigenvalue of the unit-diagonal information matrix below which a direction is unseen
 NULL_COMPONENT = 1e-3  # a parameter takes part in such a direction above this share (unit-diagonal coordinates)
 CORRELATION_WARNING = 0.95  # |correlation| above which a pair is reported as not separable

@@ -39,6 +39,7 @@ class PlantParams(NamedTuple):
     ripple_phase: jnp.ndarray  # its phase [rad]
     coulomb: jnp.ndarray  # smooth Coulomb friction level [N]
     coulomb_v: jnp.ndarray  # velocity scale of its tanh smoothing [m/s]
+    cable_k: jnp.ndarray  # position-dependent cable-carrier force -cable_k y [N/m] (disturbed preset)
     dist_const: jnp.ndarray  # constant external force [N]
     dist_amp: jnp.ndarray  # sinusoidal external force amplitude [N]
     dist_freq: jnp.ndarray  # its frequency [Hz]
@@ -55,7 +56,7 @@ PLANT_SPECS: dict[str, Range] = {
     "k_hat": Range("1/m", 0.0, low_open=False), "l_y": Range("m", 0.0), "w_scale": Range("m/H"),
     "k_spring": Range("N/m", 0.0, low_open=False), "ripple_amp": Range("N", 0.0, low_open=False),
     "ripple_pitch": Range("m", 0.0), "ripple_phase": Range("rad"), "coulomb": Range("N", 0.0, low_open=False),
-    "coulomb_v": Range("m/s", 0.0), "dist_const": Range("N"), "dist_amp": Range("N", 0.0, low_open=False),
+    "coulomb_v": Range("m/s", 0.0), "cable_k": Range("N/m"), "dist_const": Range("N"), "dist_amp": Range("N", 0.0, low_open=False),
     "dist_freq": Range("Hz", 0.0, low_open=False), "u_max": Range("V", 0.0, allow_inf=True),
     "noise_std": Range("m", 0.0, low_open=False), "quantum": Range("m", 0.0, low_open=False),
     "delay": Range("control periods", 0.0, 1000.0, low_open=False, high_open=False, integer=True),
@@ -113,11 +114,12 @@ def w_scale_literal(L_x, L_z, mu0, mu_f):
 
 
 def extra_force(p: PlantParams, t, y, v):
-    """Forces beyond the paper's model [N]: ripple/cogging, smooth Coulomb friction, disturbance."""
+    """Forces beyond the paper's model [N]: ripple/cogging, smooth Coulomb friction, the cable
+    carrier's spring, disturbance."""
     ripple = p.ripple_amp * jnp.sin(2 * jnp.pi * y / p.ripple_pitch + p.ripple_phase)
     friction = -p.coulomb * jnp.tanh(v / p.coulomb_v)
     dist = p.dist_const + p.dist_amp * jnp.sin(2 * jnp.pi * p.dist_freq * t)
-    return ripple + friction + dist
+    return ripple + friction - p.cable_k * y + dist
 
 
 def derivatives(p: PlantParams, t, x, u, force_actuator: bool = False):
@@ -155,7 +157,7 @@ def _stage_bwd(force_actuator, res, ct):
     p, t, x, u = res
     y, v, i = x[0], x[1], x[2]
     arg = 2 * jnp.pi * y / p.ripple_pitch + p.ripple_phase
-    d_extra_dy = p.ripple_amp * jnp.cos(arg) * (2 * jnp.pi / p.ripple_pitch)
+    d_extra_dy = p.ripple_amp * jnp.cos(arg) * (2 * jnp.pi / p.ripple_pitch) - p.cable_k
     th = jnp.tanh(v / p.coulomb_v)
     d_extra_dv = -p.coulomb * (1.0 - th * th) / p.coulomb_v
     c0, c1, c2 = ct[0], ct[1], ct[2]

@@ -50,7 +50,7 @@ def plant_params(magnetics: str = "calibrated", **overrides) -> PlantParams:
     w = magnetic_w_scale(magnetics)
     values = dict(m=t["m"], c=t["c"], R=t["R"], L=t["L"], a_hat=t["a_hat"], b_hat=t["b_hat"], k_hat=t["k_hat"],
                   l_y=t["l_y"], w_scale=w, k_spring=t["k"], ripple_amp=0.0, ripple_pitch=0.01, ripple_phase=0.0,
-                  coulomb=0.0, coulomb_v=1e-4, dist_const=0.0, dist_amp=0.0, dist_freq=0.0, u_max=math.inf,
+                  coulomb=0.0, coulomb_v=1e-4, cable_k=0.0, dist_const=0.0, dist_amp=0.0, dist_freq=0.0, u_max=math.inf,
                   noise_std=0.0, quantum=0.0, delay=0.0)
     for k, v in overrides.items():
         if k not in values:

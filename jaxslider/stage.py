@@ -46,6 +46,7 @@ _PLANT_DOC = {
     "k_spring": "spring of the ideal-force plant only (actuator 'force')",
     "ripple_amp": "force ripple / cogging amplitude", "ripple_pitch": "its spatial period", "ripple_phase": "its phase",
     "coulomb": "smooth Coulomb friction level", "coulomb_v": "velocity scale of its tanh smoothing",
+    "cable_k": "cable carrier's position-dependent force -cable_k y",
     "dist_const": "constant external force", "dist_amp": "sinusoidal external force amplitude",
     "dist_freq": "its frequency", "u_max": "driver voltage limit (null: none)",
     "noise_std": "position sensor noise standard deviation", "quantum": "position sensor resolution (0: none)",

@@ -74,27 +74,38 @@ def test_residual_jacobian_matches_central_differences(experiment):
         assert float(Btr[0, a]) == pytest.approx(fd, rel=1e-5, abs=1e-9 * abs(fd) + 1e-12)
 
 
-def test_known_stage_is_recovered_within_three_standard_errors(experiment):
-    log = read_log(experiment / "run.npz")
+FIT = ("c", "L", "a_hat", "w_scale", "ripple_amp")  # with m known: every parameter the truth changes
+
+
+@pytest.fixture(scope="module")
+def identified(experiment):
+    """`jaxslider identify` of the experiment: (fitted stage, spec, report) paths."""
+    out, spec, rep = experiment / "fitted.json", experiment / "spec.json", experiment / "rep.json"
+    assert cli.main(["identify", "--log", str(experiment / "run.npz"), "--stage", str(experiment / "start.json"),
+                     "--fit", ",".join(FIT), "--out", str(out), "--spec-out", str(spec), "--report", str(rep)]) == 0
+    return out, spec, rep
+
+
+def test_known_stage_is_recovered_within_three_standard_errors(experiment, identified):
     truth = read_stage_file(experiment / "truth.json")
     start = read_stage_file(experiment / "start.json")
-    fit = ("c", "L", "a_hat", "w_scale", "ripple_amp")
-    res = identify(log, start, fit, IdentifyConfig(segment=500, holdout=0.2))
-    for name in fit:
-        true, est, se = float(getattr(truth.plant, name)), res.estimates[name], res.std_errors[name]
+    r = json.loads(identified[2].read_text())
+    for name in FIT:
+        true, est, se = float(getattr(truth.plant, name)), r["estimates"][name], r["std_errors"][name]
         start_err = abs(float(getattr(start.plant, name)) - true)
         assert abs(est - true) <= 3 * se, (name, true, est, se)
         assert 3 * se < 0.5 * start_err or start_err == 0, (name, se, start_err)  # and informative
-    r = res.report
     assert r["noise_std_m"] == pytest.approx(3e-9, rel=0.1)  # the sensor's noise, from the residual
     assert r["held_out"]["fit_percent"] >= 95 and r["held_out"]["residual_rms_m"] < 4e-9
+    assert not any("not determined" in w for w in r["warnings"])
     # the fitted stage: estimates in the plant and in the controller's nominal model
-    assert float(res.stage.plant.L) == res.estimates["L"] and res.stage.nominal["L"] == res.estimates["L"]
+    fitted = read_stage_file(identified[0])
+    assert float(fitted.plant.L) == r["estimates"]["L"] and fitted.nominal["L"] == r["estimates"]["L"]
 
 
 def test_inseparable_parameters_are_reported(experiment):
     """y is exactly unchanged when m, c, W' and every force scale by a and R, L by 1/a (the current
-    scales by a): fitted together with every force, m and R are reported as not determined (infinite standard error),
+    scales by a): fitted together with every force, m, R and the rest are reported as not determined,
     with an infinite standard error."""
     log = read_log(experiment / "run.npz")
     fit = ("m", "c", "R", "L", "a_hat", "w_scale", "ripple_amp", "coulomb")  # every force of this stage
@@ -104,14 +115,9 @@ def test_inseparable_parameters_are_reported(experiment):
     assert np.isinf(res.std_errors["m"]) and np.isinf(res.std_errors["R"])
 
 
-def test_cli_writes_stage_spec_and_report_that_tune_and_robustness_take(experiment, tmp_path, capsys):
-    out, spec, rep = tmp_path / "fitted.json", tmp_path / "spec.json", tmp_path / "rep.json"
-    assert cli.main(["identify", "--log", str(experiment / "run.npz"), "--stage", str(experiment / "start.json"),
-                     "--fit", "c,L,a_hat,w_scale,ripple_amp", "--out", str(out), "--spec-out", str(spec),
-                     "--report", str(rep)]) == 0
-    fitted = read_stage_file(out)
+def test_cli_writes_stage_spec_and_report_that_tune_and_robustness_take(experiment, identified, tmp_path, capsys):
+    out, spec, rep = identified
     report = json.loads(rep.read_text())
-    assert float(fitted.plant.L) == report["estimates"]["L"] and not any("not determined" in w for w in report["warnings"])
     s = json.loads(spec.read_text())
     assert s["params"]["L"]["std"] == pytest.approx(report["std_errors"]["L"] / report["estimates"]["L"])
     assert cli.main(["robustness", "--stage", str(out), "--spec", str(spec), "--realizations", "2", "--duration",

@@ -23,10 +23,12 @@ NOTEBOOKS = sorted(NB_DIR.glob("*.ipynb"))
 # cells (by metadata tag) that must show a PNG, and files the notebook must write in its scratch folder
 PLOTS = {
     "autotune.ipynb": ("figure5", "loss-history", "before-after"),
+    "identify.ipynb": ("compare-overlay", "evaluation"),
     "robustness.ipynb": ("robustness-cdf", "robustness-envelope", "robustness-sensitivity"),
 }
 WRITES = {
     "autotune.ipynb": ("realistic-tuned.gains.json", "c/jaxslider_ctrl.h", "c/jaxslider_ctrl.c"),
+    "identify.ipynb": ("run.npz", "fitted.json", "fitted-spec.json", "tuned-fitted.json", "tuned-realistic.json"),
     "robustness.ipynb": ("realistic-tuned.gains.json", "robustness-report.json"),
 }
 CELL_TIMEOUT = 600  # [s]

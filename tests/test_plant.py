@@ -16,7 +16,7 @@ from jaxslider.plant import flux_and_magnetic_force, measure, rk4_period
 # transition (crossed in ~1 ms at the accelerations below) resolved by the 25 us RK4 step, as the
 # tolerance argument below assumes; a sharper tanh needs more substeps, not a looser tolerance.
 EXTRAS = dict(ripple_amp=2e-3, ripple_pitch=5e-3, ripple_phase=0.3, coulomb=5e-3, coulomb_v=1e-2,
-              dist_const=1e-3, dist_amp=2e-3, dist_freq=50.0)
+              cable_k=3.0, dist_const=1e-3, dist_amp=2e-3, dist_freq=50.0)
 PLANTS = {"table1": presets.plant_params(), "extras": presets.plant_params(**EXTRAS)}
 
 
@@ -32,7 +32,7 @@ def numpy_rhs(pp, u_of_t):
         Wp = w * (-b * b * math.sinh(k * ly) * math.sinh(2 * k * y)
                   + 4 * (a * b + b * b) * math.sinh(k * ly / 2) * math.sinh(k * y))  # Eq. 9
         ext = (P["ripple_amp"] * math.sin(2 * math.pi * y / P["ripple_pitch"] + P["ripple_phase"])
-               - P["coulomb"] * math.tanh(v / P["coulomb_v"])
+               - P["coulomb"] * math.tanh(v / P["coulomb_v"]) - P["cable_k"] * y
                + P["dist_const"] + P["dist_amp"] * math.sin(2 * math.pi * P["dist_freq"] * t))
         return [v, (-c * v + phi * i - Wp + ext) / m, (-R * i - phi * v + u_of_t(t)) / L]  # Eq. 6, 7
     return f
