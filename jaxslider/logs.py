@@ -152,13 +152,17 @@ def check_log(log: Log) -> Log:
         out[k] = a
     if n < 2:
         raise LogFileError(f"{n} rows: a log needs at least 2 control periods")
-    t = out["t"]
-    dev = np.abs(t - t[0] - np.arange(n) * dt)
+    check_time_column(out["t"], dt, "a log")
+    return Log(out, dict(meta))
+
+
+def check_time_column(t, dt: float, what: str, error=LogFileError) -> None:
+    """Raise `error` naming the first row of t (n,) [s] that is not t[0] + k dt (up to TIME_TOLERANCE dt)."""
+    dev = np.abs(t - t[0] - np.arange(t.shape[0]) * dt)
     worst = int(np.argmax(dev))
     if dev[worst] > TIME_TOLERANCE * dt:
-        raise LogFileError(f"column 't' row {worst}: {t[worst]!r} s is not t[0] + {worst} dt (dt = meta.dt = {dt:g} s; "
-                           f"allowed jitter {TIME_TOLERANCE:g} dt): a log holds one row per control period")
-    return Log(out, dict(meta))
+        raise error(f"column 't' row {worst}: {t[worst]!r} s is not t[0] + {worst} dt (dt = meta.dt = {dt:g} s; "
+                    f"allowed jitter {TIME_TOLERANCE:g} dt): {what} holds one row per control period")
 
 
 # --------------------------------------------------------------------------------------------
@@ -184,47 +188,55 @@ def read_log(path) -> Log:
         raise LogFileError(f"{path}: cannot read: {exc.strerror or exc}") from None
 
 
-def _meta_from_text(text: str) -> dict:
+def _meta_from_text(text: str, error=LogFileError) -> dict:
     try:
         meta = strictload.loads(text)
     except (ValueError, RecursionError) as exc:
-        raise LogFileError(f"meta is not valid JSON ({exc})") from None
+        raise error(f"meta is not valid JSON ({exc})") from None
     if isinstance(meta, dict):
         for k, v in meta.items():
             if isinstance(v, strictload.NonFinite):
-                raise LogFileError(f"meta.{k} = {v!r} is not a finite number")
+                raise error(f"meta.{k} = {v!r} is not a finite number")
     return meta
 
 
-def _read_csv(path: str) -> Log:
+def read_csv_table(path: str, schema: str, error=LogFileError) -> tuple[dict, dict]:
+    """(meta, {column: (n,) float64}) of a CSV in this module's layout: line 1 ``# schema``, line 2
+    ``# meta: {JSON}``, line 3 the column names, then rows of numbers. `error` (one line) names the
+    line or field; the caller checks the meta and the columns. Also used by excite.py."""
     with open(path, encoding="utf-8", errors="strict", newline="") as f:
         try:
             lines = f.read().splitlines()
         except UnicodeDecodeError as exc:
-            raise LogFileError(f"not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    if not lines or lines[0].strip() != f"# {SCHEMA}":
-        raise LogFileError(f"line 1 must be '# {SCHEMA}' (got {lines[0][:40] if lines else 'an empty file'!r})")
+            raise error(f"not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    if not lines or lines[0].strip() != f"# {schema}":
+        raise error(f"line 1 must be '# {schema}' (got {lines[0][:40] if lines else 'an empty file'!r})")
     if len(lines) < 3 or not lines[1].startswith("# meta: "):
-        raise LogFileError("line 2 must be '# meta: {...}' (the metadata as JSON)")
-    meta = _meta_from_text(lines[1][len("# meta: "):])
+        raise error("line 2 must be '# meta: {...}' (the metadata as JSON)")
+    meta = _meta_from_text(lines[1][len("# meta: "):], error)
     names = [c.strip() for c in lines[2].split(",")]
     if len(set(names)) != len(names):
         dup = next(c for c in names if names.count(c) > 1)
-        raise LogFileError(f"column '{dup}' appears twice")
+        raise error(f"column '{dup}' appears twice")
     rows = []
     for j, line in enumerate(lines[3:], start=4):
         if not line.strip():
             continue
         cells = line.split(",")
         if len(cells) != len(names):
-            raise LogFileError(f"line {j}: {len(cells)} values for {len(names)} columns")
+            raise error(f"line {j}: {len(cells)} values for {len(names)} columns")
         try:
             rows.append([float(c) for c in cells])
         except ValueError:
             bad = next(c for c in cells if not _is_float(c))
-            raise LogFileError(f"line {j}: '{bad.strip()[:30]}' is not a number") from None
+            raise error(f"line {j}: '{bad.strip()[:30]}' is not a number") from None
     data = np.asarray(rows, dtype=np.float64).reshape(len(rows), len(names))
-    return Log({c: data[:, i] for i, c in enumerate(names)}, meta)
+    return meta, {c: data[:, i] for i, c in enumerate(names)}
+
+
+def _read_csv(path: str) -> Log:
+    meta, signals = read_csv_table(path, SCHEMA)
+    return Log(signals, meta)
 
 
 def _is_float(c: str) -> bool:
@@ -253,14 +265,17 @@ def _read_npz(path: str) -> Log:
     return Log(arrays, _meta_from_text(str(m)))
 
 
-def _csv_text(log: Log) -> str:
-    names = [c for c in COLUMNS if c in log.signals]
+def csv_table_text(schema: str, meta: dict, columns: dict) -> str:
+    """The CSV text `read_csv_table` reads: columns {name: (n,) float64} in their order, 17 digits."""
     buf = io.StringIO()
-    buf.write(f"# {SCHEMA}\n# meta: {json.dumps(log.meta, allow_nan=False, separators=(',', ':'))}\n")
-    buf.write(",".join(names) + "\n")
-    data = np.column_stack([log.signals[c] for c in names])
-    np.savetxt(buf, data, delimiter=",", fmt="%.17g")
+    buf.write(f"# {schema}\n# meta: {json.dumps(meta, allow_nan=False, separators=(',', ':'))}\n")
+    buf.write(",".join(columns) + "\n")
+    np.savetxt(buf, np.column_stack(list(columns.values())), delimiter=",", fmt="%.17g")
     return buf.getvalue()
+
+
+def _csv_text(log: Log) -> str:
+    return csv_table_text(SCHEMA, log.meta, {c: log.signals[c] for c in COLUMNS if c in log.signals})
 
 
 def log_writer(path, log: Log):

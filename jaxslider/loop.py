@@ -172,6 +172,7 @@ class StepInputs(NamedTuple):
     dr: jnp.ndarray  # () [m/s]
     ddr: jnp.ndarray  # () [m/s^2]
     noise: jnp.ndarray  # () standard normal draw for the sensor
+    u_add: jnp.ndarray | None = None  # () excitation added to the command [V or N]; None: none (excite.py)
 
 
 class Trajectory(NamedTuple):
@@ -184,7 +185,8 @@ class Trajectory(NamedTuple):
     i: jnp.ndarray  # coil current [A]
     y_ideal: jnp.ndarray  # ideal-model position y* [m]
     y_meas: jnp.ndarray  # what the controller received [m]
-    u: jnp.ndarray  # voltage the controller commanded this period [V] (force [N] with an ideal force actuator)
+    u: jnp.ndarray  # command sent to the driver this period [V] (force [N] with an ideal force actuator): the
+    #                 controller's output plus the excitation u_add when one is given (`rollout`)
     u_applied: jnp.ndarray  # what reached the coil: delayed and saturated [V]
     f_u: jnp.ndarray  # command force [N] (Eq. 33)
     delta: jnp.ndarray  # true uncertainty over the period: m dv/dt - f0 - f_u [N] (Eq. 2)
@@ -208,6 +210,9 @@ def make_step(plant: PlantParams, config: SimConfig):
         ref = inp  # has r, dr, ddr
         ctrl, out = law_step(gains, consts, cc, state.ctrl, y_meas, ref)
         command = out.f_u if config.force_actuator else out.u
+        u = out.u
+        if inp.u_add is not None:  # the excitation enters the delay line with the command
+            command, u = command + inp.u_add, u + inp.u_add
         pending = jnp.concatenate([command[None], state.pending[:-1]])
         # pending[delay] as a one-hot sum (exact: one nonzero term): an indexed read becomes a gather
         # under vmap (delay differs between realizations) and its gradient a scatter, which keeps
@@ -221,19 +226,24 @@ def make_step(plant: PlantParams, config: SimConfig):
         # (trapezoid for y), so delta is what m y'' = f0 + f_u leaves unexplained.
         delta = cc.m * (v1 - v) / cc.dt + cc.c * (y1 - y) / cc.dt + cc.k * 0.5 * (y + y1) - out.f_u
         sample = Trajectory(t=inp.t, r=inp.r, y=y, v=v, i=state.x[2], y_ideal=out.y_star, y_meas=y_meas,
-                            u=out.u, u_applied=applied, f_u=out.f_u, delta=delta, delta_hat=out.delta_hat,
+                            u=u, u_applied=applied, f_u=out.f_u, delta=delta, delta_hat=out.delta_hat,
                             s=out.s, sigma=out.sigma, gamma=out.gamma)
         return LoopState(x1, ctrl, pending), sample
 
     return step
 
 
-def step_inputs(plant: PlantParams, config: SimConfig, key) -> StepInputs:
+def step_inputs(plant: PlantParams, config: SimConfig, key, u_add=None) -> StepInputs:
+    """The per-period inputs of a run; u_add: (n_periods,) excitation [V or N] or None."""
     n = config.n_periods
     t = jnp.arange(n, dtype=jnp.float64) * config.controller.dt
     ref = config.reference(t)
     noise = jax.random.normal(key, (n,), jnp.float64)
-    return StepInputs(t, ref.r, ref.dr, ref.ddr, noise)
+    if u_add is not None:
+        u_add = jnp.asarray(u_add, jnp.float64)
+        if u_add.shape != (n,):
+            raise ValueError(f"u_add has shape {u_add.shape}, the run has {n} control periods: expected ({n},)")
+    return StepInputs(t, ref.r, ref.dr, ref.ddr, noise, u_add)
 
 
 def initial_state(gains: Gains, config: SimConfig) -> LoopState:
@@ -243,8 +253,13 @@ def initial_state(gains: Gains, config: SimConfig) -> LoopState:
     return LoopState(x0, init(gains, config.controller), jnp.zeros(config.max_delay + 1))
 
 
-def rollout(gains: Gains, plant: PlantParams, config: SimConfig, key, checkpoint_every: int = 0) -> Trajectory:
+def rollout(gains: Gains, plant: PlantParams, config: SimConfig, key, checkpoint_every: int = 0,
+            u_add=None) -> Trajectory:
     """Pure closed-loop rollout. gains: `Gains`; plant: `PlantParams`; key: PRNG key for sensor noise.
+
+    u_add: (n_periods,) excitation [V, or N with an ideal force actuator] added to the controller's
+    command before the delay line (a dither for identification, `jaxslider excite`), or None: the
+    computation without it, bit for bit. Trajectory.u is then the sum, what was sent to the driver.
 
     checkpoint_every = B > 0 scans blocks of B periods under ``jax.checkpoint`` (the last block holds
     the n_periods % B left over), so reverse mode stores one loop state per block plus one block's
@@ -254,7 +269,7 @@ def rollout(gains: Gains, plant: PlantParams, config: SimConfig, key, checkpoint
     """
     step = make_step(plant, config)
     consts = control_law(config.law)[1](gains, config.controller)
-    inputs = step_inputs(plant, config, key)
+    inputs = step_inputs(plant, config, key, u_add)
     state0 = initial_state(gains, config)
     body = lambda s, inp: step(gains, consts, s, inp)
     n = config.n_periods
@@ -314,8 +329,9 @@ def _last_error(traj, k):
 _rollout_jit = jax.jit(rollout, static_argnames=("config", "checkpoint_every"))
 
 
-def simulate(gains: Gains, plant: PlantParams, config: SimConfig, key=None) -> Trajectory:
-    """Run one closed-loop rollout (jit-compiled) and check it: raises `RolloutError` on NaN/inf."""
+def simulate(gains: Gains, plant: PlantParams, config: SimConfig, key=None, u_add=None) -> Trajectory:
+    """Run one closed-loop rollout (jit-compiled) and check it: raises `RolloutError` on NaN/inf.
+    u_add: (n_periods,) excitation added to the command [V or N] (see `rollout`), or None."""
     if key is None:
         key = jax.random.PRNGKey(0)
     check_law_gains(config.law, gains)
@@ -324,4 +340,6 @@ def simulate(gains: Gains, plant: PlantParams, config: SimConfig, key=None) -> T
         raise ValueError(f"plant delay = {float(plant.delay):g} periods exceeds config max_delay = {config.max_delay}")
     # Same dtype for every leaf (a Python float or a weak-typed array would compile again).
     gains, plant = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), (gains, plant))
-    return check_trajectory(_rollout_jit(gains, plant, config, key), config.controller.dt)
+    if u_add is not None:
+        u_add = jnp.asarray(u_add, jnp.float64)
+    return check_trajectory(_rollout_jit(gains, plant, config, key, u_add=u_add), config.controller.dt)

@@ -13,12 +13,23 @@ Per step it allocates no arrays: the 100-centre kernel works in preallocated buf
 After each step the other signals of `controller.ControlOutput` are attributes (f_u, f_u_star,
 delta_hat, s, ds, y_star, e, sigma, gamma).
 
+Recording (jaxslider.log/1, the format `jaxslider simulate --log-out` writes) into buffers
+allocated once, before the loop:
+
+    ctrl.start_log(n_periods)                    # preallocates t, r, y_meas, u, f_u, y_ideal, delta_hat, s
+    ...                                          # step() writes row k; period n_periods is refused
+    ctrl.write_log("run.csv")                    # or .npz; ctrl.log() is the jaxslider.logs.Log
+
+`log()` and a .csv `write_log` use the package's `jaxslider.logs` (imported then, not before); a
+copy of this file alone writes the .npz form (one array per column and the metadata as JSON text).
+
 ``python realtime.py gains.json [--steps N]`` prints the measured time per step (`step_time`).
 Equation numbers refer to the paper; the arithmetic follows controller.py operation by
 operation so that the outputs agree with the JAX simulation to rounding.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -32,6 +43,10 @@ SCHEMA = "jaxslider.gains/1"
 
 class RealtimeConfigError(ValueError):
     """The gains file cannot drive the real loop (one-line message naming the field)."""
+
+
+class RealtimeLogError(RuntimeError):
+    """The recorder cannot take this period or has nothing to write (one-line message)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -282,11 +297,16 @@ class Controller:
         self.w = np.zeros(self.n)
         self._kx = np.zeros(self.n)
         self._b = np.zeros(self.n)
+        self.gains_sha256 = None  # of the file, when built by from_json: the log names what ran
+        self._rec = None  # the recorder's buffers (start_log)
         self.reset()
 
     @classmethod
     def from_json(cls, path) -> "Controller":
-        return cls(load_json(path))
+        ctrl = cls(load_json(path))
+        with open(path, "rb") as f:
+            ctrl.gains_sha256 = hashlib.sha256(f.read()).hexdigest()
+        return ctrl
 
     @classmethod
     def from_dict(cls, obj: dict) -> "Controller":
@@ -312,6 +332,63 @@ class Controller:
         # outputs of the last step
         self.u = self.f_u = self.f_u_star = self.delta_hat = self.s = self.ds = 0.0
         self.y_star = self.e = self.sigma = self.gamma = 0.0
+        if self._rec is not None:
+            self._rec_count = 0  # the log restarts with period 0
+
+    # ----------------------------------------------------------------------------------------
+    # Recording
+
+    LOG_COLUMNS = ("t", "r", "y_meas", "u", "f_u", "y_ideal", "delta_hat", "s")  # logs.COLUMNS this loop knows
+
+    def start_log(self, n_periods: int) -> None:
+        """Allocate the recorder for n_periods control periods (each column (n_periods,) float64) and
+        record from the next step on; reset() also empties it. The step after n_periods is refused."""
+        if isinstance(n_periods, bool) or not isinstance(n_periods, (int, np.integer)) or n_periods < 2:
+            raise RealtimeLogError(f"start_log: n_periods = {n_periods!r} must be an integer >= 2 (a log needs 2 periods)")
+        self._rec = {c: np.zeros(int(n_periods)) for c in self.LOG_COLUMNS}
+        self._rec_rows = tuple(self._rec[c] for c in self.LOG_COLUMNS)
+        self._rec_count = 0
+
+    def _record(self, t, r, y_meas) -> None:
+        k = self._rec_count
+        t_, r_, y_, u_, f_, ys_, dh_, s_ = self._rec_rows
+        t_[k], r_[k], y_[k], u_[k] = t, r, y_meas, self.u
+        f_[k], ys_[k], dh_[k], s_[k] = self.f_u, self.y_star, self.delta_hat, self.s
+        self._rec_count = k + 1
+
+    def recorded(self) -> dict:
+        """{column: (k,) array}: views of the rows recorded so far (not copies)."""
+        if self._rec is None:
+            raise RealtimeLogError("nothing recorded: call start_log(n_periods) before the loop")
+        return {c: a[:self._rec_count] for c, a in self._rec.items()}
+
+    def log_meta(self, note: str = "") -> dict:
+        """The log's metadata (jaxslider.log/1): source 'realtime', the gains file's SHA-256."""
+        import datetime
+        try:
+            from . import __version__ as version
+        except ImportError:  # this file copied alone
+            version = "realtime.py (stand-alone)"
+        return {"schema": "jaxslider.log/1", "dt": self.dt, "u_unit": "N" if self.f2v == "none" else "V",
+                "source": "realtime", "gains_sha256": self.gains_sha256, "stage": None, "seed": None,
+                "jaxslider_version": version,
+                "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "note": note}
+
+    def log(self, note: str = ""):
+        """The recorded periods as a checked `jaxslider.logs.Log` (copies of the buffers)."""
+        from .logs import Log, check_log
+        return check_log(Log({c: a.copy() for c, a in self.recorded().items()}, self.log_meta(note)))
+
+    def write_log(self, path, note: str = "") -> None:
+        """Write the recorded periods as a log file (.csv or .npz by the suffix; checked, atomic)."""
+        try:
+            from .logs import write_log
+        except ImportError:  # this file copied alone: the .npz form, unchecked
+            if not str(path).endswith(".npz"):
+                raise RealtimeLogError(f"{path}: this stand-alone copy writes .npz logs only (.csv needs jaxslider.logs)")
+            np.savez(path, _meta=np.asarray(json.dumps(self.log_meta(note), allow_nan=False)), **self.recorded())
+            return
+        write_log(path, self.log())
 
     def _differentiate(self, z, x, first, dx0=0.0):
         if first:  # the steady state on the ramp through x with slope dx0
@@ -380,8 +457,14 @@ class Controller:
     def f0(self, y, v):
         return -self.c * v - self.k * y
 
-    def step(self, y_meas: float) -> float:
-        """One control period: measured position [m] -> coil voltage [V] (force [N] with mode 'none')."""
+    def step(self, y_meas: float, u_add: float = 0.0) -> float:
+        """One control period: measured position y_meas [m] -> the command to send to the driver,
+        coil voltage [V] (force [N] with mode 'none'): the law's output plus the excitation u_add
+        [V or N] (`jaxslider excite`; as loop.rollout adds it before the delay line). Recorded
+        (start_log) as the log's u."""
+        if self._rec is not None and self._rec_count == self._rec_rows[0].shape[0]:
+            raise RealtimeLogError(f"log buffer full: start_log({self._rec_count}) holds {self._rec_count} periods, "
+                                   f"period {self._rec_count} cannot be recorded (write_log, then start_log again)")
         g = self.g
         T = self.dt
         y_meas = float(y_meas)
@@ -442,6 +525,7 @@ class Controller:
             u = self.R * i_des + phi * v_meas
         else:
             u = f_u
+        u = u + u_add
 
         # observer (Eq. 20, 23-25), forward Euler; weights in place
         ey, ev = y_meas - self.y_hat, v_meas - self.v_hat
@@ -466,6 +550,8 @@ class Controller:
         self.i_model = i_des
         self.u, self.f_u, self.f_u_star, self.delta_hat, self.s, self.ds = u, f_u, f_u_star, delta_hat, s, ds
         self.y_star, self.e, self.sigma, self.gamma = y_star, e, sigma, gamma
+        if self._rec is not None:
+            self._record((self.k_count - 1) * T, r, y_meas)
         return u
 
     def run(self, y_meas_seq) -> np.ndarray:

@@ -21,6 +21,8 @@ def register(sub):
     p.add_argument("--plot", metavar="FILE.png", help="draw Figure 5 (a)-(d)")
     p.add_argument("--log-out", metavar="FILE", help="write the primary run as a log (jaxslider.log/1, .csv or .npz), "
                                                       "the format the real loop writes")
+    p.add_argument("--excitation", metavar="FILE.csv", help="add this dither (jaxslider.excitation/1, `jaxslider "
+                   "excite`) to the command in both runs; its dt and length must be the run's")
     p.set_defaults(func=run)
 
 
@@ -34,14 +36,21 @@ def run(args) -> int:
     check_distinct_outputs(("--out", args.out), ("--plot", args.plot), ("--log-out", args.log_out))
     gains, plant, cfg = setup_from_args(args)
     check_run_size(cfg, 2)  # with and without compensation
+    u_add = None
+    if args.excitation is not None:
+        from ..excite import check_matches, read_excitation
+        exc = read_excitation(args.excitation)
+        check_matches(exc, cfg)
+        u_add = exc.u_add
     key = jax.random.PRNGKey(args.seed)
     runs = {}
     for comp in (True, False):
         c = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, compensation=comp))
-        runs[comp] = simulate(gains, plant, c, key)
+        runs[comp] = simulate(gains, plant, c, key, u_add=u_add)
     primary = runs[not args.no_compensation]
     print(f"{setup_label(args)}: {cfg.n_periods} periods of {cfg.controller.dt:g} s, "
-          f"surface {cfg.controller.surface}, differentiator {cfg.controller.differentiator}")
+          f"surface {cfg.controller.surface}, differentiator {cfg.controller.differentiator}"
+          + (f", excitation {args.excitation} added to u" if u_add is not None else ""))
     print(f"{'run':<22}{'RMS |y-r| [m]':>15}{'max |y-r| [m]':>15}{'max |u| [V]':>13}")
     for comp in (True, False):
         m = summary(runs[comp])
