@@ -388,7 +388,7 @@ class Controller:
                 raise RealtimeLogError(f"{path}: this stand-alone copy writes .npz logs only (.csv needs jaxslider.logs)")
             np.savez(path, _meta=np.asarray(json.dumps(self.log_meta(note), allow_nan=False)), **self.recorded())
             return
-        write_log(path, self.log())
+        write_log(path, self.log(note))
 
     def _differentiate(self, z, x, first, dx0=0.0):
         if first:  # the steady state on the ramp through x with slope dx0

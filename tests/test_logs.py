@@ -117,3 +117,105 @@ def test_simulate_log_out_refuses_before_running(tmp_path, capsys):
             "same file", folder=tmp_path)
     refused(capsys, ["simulate", *DUR, "--log-out", tmp_path / "absent" / "run.csv"], "--log-out", "does not exist",
             folder=tmp_path)
+
+
+# --------------------------------------------------------------------------------------------
+# The real loop's recorder (realtime.Controller.start_log / log / write_log)
+
+REALTIME_PY = __import__("os").path.join(__import__("os").path.dirname(cli.__file__), "realtime.py")
+
+
+@pytest.fixture(scope="module")
+def simulated_with_gains(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rt")
+    assert cli.main(["gains", "--preset", "realistic", "--out", str(d / "g.json")]) == 0
+    assert cli.main(["simulate", "--preset", "realistic", "--gains", str(d / "g.json"), *DUR, "--seed", "5",
+                     "--log-out", str(d / "sim.csv")]) == 0
+    return d
+
+
+def test_realtime_log_holds_what_simulate_logs_for_the_same_run(simulated_with_gains):
+    from jaxslider import realtime
+    from jaxslider.logs import file_sha256
+    d = simulated_with_gains
+    sim = read_log(d / "sim.csv")
+    ctrl = realtime.Controller.from_json(d / "g.json")
+    ctrl.start_log(len(sim))
+    for y in sim.signals["y_meas"]:  # the real loop fed the measurements of the simulated run
+        ctrl.step(y)
+    ctrl.write_log(d / "rt.csv", note="fed the simulated y_meas")
+    rt = read_log(d / "rt.csv")
+    assert rt.meta["source"] == "realtime" and rt.meta["u_unit"] == "V" and rt.meta["note"] == "fed the simulated y_meas"
+    assert rt.meta["gains_sha256"] == sim.meta["gains_sha256"] == file_sha256(d / "g.json")
+    assert rt.dt == sim.dt and len(rt) == len(sim) == 300
+    for c in ("t", "r", "y_meas"):  # t_k = k dt and Eq. 45 are generated bit-identically
+        assert np.array_equal(rt.signals[c], sim.signals[c]), c
+    for c in ("u", "f_u", "y_ideal", "delta_hat", "s"):
+        a, b = rt.signals[c], sim.signals[c]
+        assert np.max(np.abs(a - b)) <= 1e-9 * np.max(np.abs(b)), (c, np.max(np.abs(a - b)) / np.max(np.abs(b)))
+    assert sorted(rt.signals) == sorted(realtime.Controller.LOG_COLUMNS)
+
+
+def test_recorder_refuses_to_overrun_its_buffer(simulated_with_gains):
+    from jaxslider import realtime
+    ctrl = realtime.Controller.from_json(simulated_with_gains / "g.json")
+    with pytest.raises(realtime.RealtimeLogError, match="nothing recorded"):
+        ctrl.log()
+    for bad in (1, 2.5, True, -3):
+        with pytest.raises(realtime.RealtimeLogError, match="n_periods"):
+            ctrl.start_log(bad)
+    ctrl.start_log(3)
+    for _ in range(3):
+        ctrl.step(0.0)
+    with pytest.raises(realtime.RealtimeLogError, match=r"log buffer full: start_log\(3\) holds 3 periods, period 3"):
+        ctrl.step(0.0)
+    assert ctrl.k_count == 3 and len(ctrl.log()) == 3  # the refused period changed nothing
+    ctrl.reset()  # empties the log: the next step is period 0 again
+    ctrl.step(0.0)
+    ctrl.step(0.0)
+    assert len(ctrl.log()) == 2 and ctrl.log().signals["t"][0] == 0.0
+
+
+def test_recording_allocates_nothing_per_step(simulated_with_gains):
+    import tracemalloc
+    from jaxslider import realtime
+    ctrl = realtime.Controller.from_json(simulated_with_gains / "g.json")
+    ctrl.start_log(1000)
+    ctrl.step(1e-3)
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    for i in range(500):
+        ctrl.step(1e-3 * np.cos(i * 1e-3))
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
+    assert grown < 20_000, grown  # 500 recorded periods x 8 columns would be 32 kB if rows were allocated
+
+
+def test_stand_alone_realtime_py_writes_a_log_the_package_reads(simulated_with_gains, tmp_path):
+    import subprocess
+    import sys
+    import textwrap
+    d = simulated_with_gains
+    code = textwrap.dedent(f"""
+        import importlib.util, sys
+        spec = importlib.util.spec_from_file_location("realtime", {REALTIME_PY!r})
+        rt = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(rt)
+        c = rt.Controller.from_json({str(d / "g.json")!r})
+        c.start_log(50)
+        for _ in range(50):
+            c.step(0.0)
+        c.write_log({str(tmp_path / "alone.npz")!r})
+        try:
+            c.write_log({str(tmp_path / "alone.csv")!r})
+        except rt.RealtimeLogError as exc:
+            print("refused:", exc)
+        bad = sorted(m for m in sys.modules if m == "jax" or m.startswith(("jax.", "jaxlib", "jaxslider")))
+        assert not bad, bad
+    """)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "writes .npz logs only" in res.stdout and not (tmp_path / "alone.csv").exists()
+    log = read_log(tmp_path / "alone.npz")  # checked by the package's strict reader
+    assert len(log) == 50 and log.meta["source"] == "realtime" and log.meta["jaxslider_version"].endswith("(stand-alone)")
