@@ -212,7 +212,8 @@ def make_step(plant: PlantParams, config: SimConfig):
         command = out.f_u if config.force_actuator else out.u
         u = out.u
         if inp.u_add is not None:  # the excitation enters the delay line with the command
-            command, u = command + inp.u_add, u + inp.u_add
+            command = command + inp.u_add
+            u = command  # one sum for the log and the delay line (out.u is out.f_u on a force actuator)
         pending = jnp.concatenate([command[None], state.pending[:-1]])
         # pending[delay] as a one-hot sum (exact: one nonzero term): an indexed read becomes a gather
         # under vmap (delay differs between realizations) and its gradient a scatter, which keeps
