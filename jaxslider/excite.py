@@ -182,7 +182,7 @@ def design_excitation(preset, *, seed: int = 0, max_error: float = 1e-6, u_fract
         raise ValueError(f"no amplitude found in {iterations} iterations (last max |u| {u1:.3g}, "
                            f"max |y - y_without| {added:.3g} m)")
     e1, e0 = _max_error(traj), _max_error(base)
-    levels = {"max_abs_u": u1, "u_limit": u_limit, "added_error": added, "max_error_limit": max_error,
+    levels = {"max_abs_u": u1, "u_limit": u_limit if math.isfinite(u_limit) else None, "added_error": added, "max_error_limit": max_error,
               "max_error": e1, "max_error_without": e0}
     u_add = amp * unit_sine
     freqs = (harmonics / (n * dt)).tolist()
@@ -196,7 +196,7 @@ def design_excitation(preset, *, seed: int = 0, max_error: float = 1e-6, u_fract
         f"band {f_lo:.3g} .. {f_hi:.3g} Hz (poles: " + ", ".join(f"{k} {v:.3g}" for k, v in band["poles"].items()) + " Hz)",
         f"multisine: {len(freqs)} lines, {amp:.4g} {unit} each, peak {np.max(np.abs(u_add)):.4g} {unit}, "
         f"RMS {np.sqrt(np.mean(u_add**2)):.4g} {unit}, crest factor {crest_factor(u_add):.3f} (Schroeder phases)",
-        f"closed loop with it: max |u| {u1:.4g} {unit} (limit {u_limit:.4g}), max |y - y_without| {added:.3g} m "
+        f"closed loop with it: max |u| {u1:.4g} {unit} (limit {u_limit:.4g} {unit}), max |y - y_without| {added:.3g} m "
         f"(limit {max_error:.3g}), max |y - r| {e1:.3g} m ({e0:.3g} without)"])
     return ExciteResult(exc, levels, band, text)
 
@@ -241,8 +241,11 @@ def check_excitation(exc: Excitation) -> Excitation:
     if not isinstance(lv, dict) or sorted(lv) != sorted(LEVEL_KEYS):
         raise ExcitationFileError(f"meta.levels must be an object with the keys {', '.join(LEVEL_KEYS)}")
     for k in LEVEL_KEYS:
-        if isinstance(lv[k], bool) or not isinstance(lv[k], (int, float)) or not lv[k] >= 0:  # u_limit may be inf
-            raise ExcitationFileError(f"meta.levels.{k} = {lv[k]!r} must be a number >= 0")
+        if k == "u_limit" and lv[k] is None:  # no driver limit
+            continue
+        if isinstance(lv[k], bool) or not isinstance(lv[k], (int, float)) or not (math.isfinite(lv[k]) and lv[k] >= 0):
+            raise ExcitationFileError(f"meta.levels.{k} = {lv[k]!r} must be a number >= 0" +
+                                      (" or null (no driver limit)" if k == "u_limit" else ""))
     seed = meta["seed"]
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
         raise ExcitationFileError(f"meta.seed = {seed!r} must be null or an integer >= 0")
