@@ -88,7 +88,24 @@ def realistic() -> Preset:
     return Preset(make_gains(**PAPER_GAINS), plant_params(**REALISTIC_PLANT, w_scale=w), SimConfig(max_delay=1))
 
 
-PRESETS = {"paper": paper, "nominal": nominal, "realistic": realistic}
+# disturbed: a stage whose uncertainty dominates (issue 16; reasons in docs/model.md, "Presets / disturbed")
+# the peak force the driver can give, Phi u_max / R = 31.7 N/A x 10 V / 17.5 ohm = 18.1 N; an iron-core
+# motor's cogging is a few per cent of it: 2 %
+PEAK_FORCE = TABLE1["a_hat"] * 10.0 / TABLE1["R"]
+DISTURBED_PLANT = dict(
+    REALISTIC_PLANT, m=0.0755 * 1.3, c=0.105 * 2.0, ripple_amp=0.02 * PEAK_FORCE, ripple_pitch=2e-3,
+    ripple_phase=0.3, coulomb=3e-4, coulomb_v=1e-4, cable_k=5.0)
+DISTURBED_STIFFNESS_ERROR = 4.0  # W' stiffness 4 x the nominal k
+
+
+def disturbed() -> Preset:
+    t = DISTURBED_PLANT
+    w = w_scale_calibrated(DISTURBED_STIFFNESS_ERROR * MAGNETIC_STIFFNESS, t["a_hat"], t["b_hat"], t["k_hat"],
+                           TABLE1["l_y"])
+    return Preset(make_gains(**PAPER_GAINS), plant_params(**DISTURBED_PLANT, w_scale=w), SimConfig(max_delay=1))
+
+
+PRESETS = {"paper": paper, "nominal": nominal, "realistic": realistic, "disturbed": disturbed}
 
 
 def get_preset(name: str) -> Preset:

@@ -475,7 +475,19 @@ REALISTIC_SPEC = parse_spec({
 
 NOMINAL_SPEC = UncertaintySpec(doc="nominal: no uncertainty (the Delta = 0 check); pass --spec for a study")
 
-DEFAULT_SPECS = {"paper": PAPER_SPEC, "nominal": NOMINAL_SPEC, "realistic": REALISTIC_SPEC}
+# disturbed: the realistic spec's spreads, with the disturbed preset's own forces varied about their values
+DISTURBED_SPEC = parse_spec({
+    "doc": "disturbed: the realistic spreads about the disturbed preset, its cogging, cable and friction forces "
+           "varied about their own values (reasons in docs/robustness.md)",
+    "params": {**{n: d.to_dict() for n, d in REALISTIC_SPEC.params if n not in ("ripple_amp", "coulomb")},
+               "ripple_amp": {"dist": "uniform", "low": 0.5, "high": 1.5, "relative": True,
+                              "doc": "cogging amplitude: +-50 % (magnet and lamination tolerances)"},
+               "cable_k": {"dist": "normal", "std": 0.2, "low": 0.4, "high": 1.6, "relative": True,
+                           "doc": "cable carrier's stiffness: 20 % (cable routing, temperature)"},
+               "coulomb": {"dist": "lognormal", "log_std": 0.3, "low": 0.3, "high": 3.0, "relative": True,
+                           "doc": "cable bending hysteresis and seals: factor 1.35"}}})
+
+DEFAULT_SPECS = {"paper": PAPER_SPEC, "nominal": NOMINAL_SPEC, "realistic": REALISTIC_SPEC, "disturbed": DISTURBED_SPEC}
 DEFAULT_SPEC = REALISTIC_SPEC
 
 

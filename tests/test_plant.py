@@ -209,3 +209,20 @@ def test_stage_vjp_matches_autodiff_and_central_differences(name, force_actuator
     s = 1e-3
     fd = (f(s) - f(-s)) / (2 * s)
     np.testing.assert_allclose(jnp.dot(hand[2], dx), fd, rtol=1e-7)
+
+
+def test_disturbed_preset_is_what_its_table_says():
+    """docs/model.md, disturbed: cogging 2 % of the driver-limited peak force at a 2 mm period, W'
+    stiffness 4 x k, a 5 N/m cable spring: checked on the force the plant applies (central differences
+    of plant.extra_force and W'), not on the preset's own numbers."""
+    from jaxslider.plant import extra_force
+    p = presets.disturbed().plant
+    peak = 31.7 * 10.0 / 17.5  # Phi u_max / R [N]
+    w_stiff = _fd(lambda y: float(flux_and_magnetic_force(p, jnp.asarray(y))[1]))
+    assert w_stiff == pytest.approx(4 * 2.5, rel=1e-6)
+    f = lambda y: float(extra_force(p, 0.0, jnp.asarray(y), 0.0))  # at rest: ripple + cable + constant force
+    ys = np.linspace(0.0, 4e-3, 4001)
+    fy = np.array([f(y) for y in ys]) + 5.0 * ys  # the cable spring removed
+    assert (fy.max() - fy.min()) / 2 == pytest.approx(0.02 * peak, rel=1e-4)
+    assert _fd(lambda y: f(y) - float(p.ripple_amp) * math.sin(2 * math.pi * y / 2e-3 + 0.3)) == pytest.approx(-5.0)
+    assert float(p.m) == pytest.approx(0.0755 * 1.3) and float(p.c) == pytest.approx(0.21)
