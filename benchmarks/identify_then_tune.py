@@ -6,8 +6,10 @@ unfitted `realistic` preset).
 
 1. A hidden stage far from the presets (tests/test_identify.py's TRUTH) runs Table 1 gains on the
    Eq. 45 reference for --log-duration s: `jaxslider simulate --log-out`.
-2. `jaxslider identify` from the realistic preset's values with the mass known (weighed), default
-   fit (c, L, a_hat, w_scale): the fitted stage and its uncertainty spec.
+2. `jaxslider identify` from the realistic preset's values with the mass known (weighed), fitting
+   c, L, a_hat, w_scale and ripple_amp (the default four miss the hidden stage's larger ripple: the
+   residual is then reported at 7x the sensor noise; `--fit` as given): the fitted stage and its
+   uncertainty spec.
 3. Three tunings, `jaxslider tune` defaults otherwise (--iterations as given):
    fitted  --stage fitted.json --spec fitted-spec.json
    true    --stage truth.json  --spec fitted-spec.json (the same relative uncertainty about the truth)
@@ -25,6 +27,10 @@ import sys
 import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
+
+from tuning.parallel import request_cpu_devices  # noqa: E402
+
+request_cpu_devices("auto")  # one XLA:CPU device per core for the tunings, before JAX starts
 
 from jaxslider import cli  # noqa: E402
 from test_identify import TRUTH  # noqa: E402
@@ -45,6 +51,7 @@ def main() -> None:
     ap.add_argument("--out", default="identify-then-tune")
     ap.add_argument("--iterations", type=int, default=150)
     ap.add_argument("--log-duration", type=float, default=2.0)
+    ap.add_argument("--fit", default="c,L,a_hat,w_scale,ripple_amp")
     a = ap.parse_args()
     d = a.out
     os.makedirs(d, exist_ok=True)
@@ -54,7 +61,7 @@ def main() -> None:
     run("stage", "--preset", "realistic", "--set", "plant.m=0.1", "--set", "controller.m=0.1", "--set",
         "plant.delay=1", "--out", p("start.json"))
     run("identify", "--log", p("run.npz"), "--stage", p("start.json"), "--out", p("fitted.json"),
-        "--spec-out", p("fitted-spec.json"), "--report", p("identify.json"))
+        "--fit", a.fit, "--spec-out", p("fitted-spec.json"), "--report", p("identify.json"))
     with open(p("noise-only.json"), "w") as f:
         json.dump({"format": "jaxslider.uncertainty/1", "doc": "the one real stage: sensor noise only", "params": {}}, f)
     tunings = {"fitted": ["--stage", p("fitted.json"), "--spec", p("fitted-spec.json")],

@@ -57,6 +57,7 @@ LINEAR_SCALE = {"w_scale": None, "ripple_amp": 1e-4, "ripple_phase": 1.0, "coulo
                 "dist_amp": 1e-4, "k_spring": 1.0, "cable_k": 1.0, "b_hat": 1.0, "k_hat": 10.0, "c": 0.01}
 NULL_EIGENVALUE = 1e-9  # eigenvalue of the unit-diagonal information matrix below which a direction is unseen
 NULL_COMPONENT = 1e-3  # a parameter takes part in such a direction above this share (unit-diagonal coordinates)
+RESIDUAL_WARNING = 1.5  # residual RMS above this multiple of the starting stage's sensor noise is reported
 CORRELATION_WARNING = 0.95  # |correlation| above which a pair is reported as not separable
 RELATIVE_SE_WARNING = 0.5  # relative standard error above which a parameter is reported as undetermined
 
@@ -414,6 +415,12 @@ def identify(log: Log, start: Stage, fit=DEFAULT_FIT, config: IdentifyConfig = I
                 "fit_percent_per_segment_min": rep.worst_segment_fit_percent}
     std_errors = {nm: float(se[j]) for j, nm in enumerate(fit)}
     warnings = []
+    sensor = math.sqrt(float(base.noise_std) ** 2 + q * q / 12)  # what the starting stage says its sensor gives
+    if sensor > 0 and residual_rms > RESIDUAL_WARNING * sensor:
+        warnings.append(f"the residual ({residual_rms:.3g} m RMS) is {residual_rms / sensor:.1f} x the starting stage's "
+                        f"sensor noise ({sensor:.3g} m): the model misses something the log shows (fit more "
+                        f"parameters, e.g. ripple_amp, coulomb, cable_k, dist_const; jaxslider compare shows the "
+                        "residual's spectrum); the noise estimate then holds that misfit too")
     unseen = [fit[j] for j in np.argsort(-touch) if touch[j] > NULL_COMPONENT]
     if unseen:
         warnings.append(f"not determined: {', '.join(unseen)} change together along {n_null} direction(s) that leave y "
