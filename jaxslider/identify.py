@@ -57,7 +57,8 @@ LINEAR_SCALE = {"w_scale": None, "ripple_amp": 1e-4, "ripple_phase": 1.0, "coulo
                 "dist_amp": 1e-4, "k_spring": 1.0, "cable_k": 1.0, "b_hat": 1.0, "k_hat": 10.0, "c": 0.01}
 NULL_EIGENVALUE = 1e-9  # eigenvalue of the unit-diagonal information matrix below which a direction is unseen
 NULL_COMPONENT = 1e-3  # a parameter takes part in such a direction above this share (unit-diagonal coordinates)
-RESIDUAL_WARNING = 1.5  # residual RMS above this multiple of the starting stage's sensor noise is reported
+WHITENESS_WARNING = 0.3  # lag-1 autocorrelation of the residual above which the model is reported as missing something
+RESIDUAL_WARNING = 2.0  # a white residual above this multiple of the starting stage's sensor noise is reported
 CORRELATION_WARNING = 0.95  # |correlation| above which a pair is reported as not separable
 RELATIVE_SE_WARNING = 0.5  # relative standard error above which a parameter is reported as undetermined
 
@@ -415,12 +416,17 @@ def identify(log: Log, start: Stage, fit=DEFAULT_FIT, config: IdentifyConfig = I
                 "fit_percent_per_segment_min": rep.worst_segment_fit_percent}
     std_errors = {nm: float(se[j]) for j, nm in enumerate(fit)}
     warnings = []
+    r_fit = np.asarray(cost(z, s, *d_fit)[1])  # (K, S) weighted residuals at the optimum
+    rho1 = float(np.sum(r_fit[:, 1:] * r_fit[:, :-1]) / np.sum(r_fit * r_fit))  # lag-1 autocorrelation
     sensor = math.sqrt(float(base.noise_std) ** 2 + q * q / 12)  # what the starting stage says its sensor gives
-    if sensor > 0 and residual_rms > RESIDUAL_WARNING * sensor:
-        warnings.append(f"the residual ({residual_rms:.3g} m RMS) is {residual_rms / sensor:.1f} x the starting stage's "
-                        f"sensor noise ({sensor:.3g} m): the model misses something the log shows (fit more "
-                        f"parameters, e.g. ripple_amp, coulomb, cable_k, dist_const; jaxslider compare shows the "
-                        "residual's spectrum); the noise estimate then holds that misfit too")
+    if rho1 > WHITENESS_WARNING:
+        warnings.append(f"the residual is not white (lag-1 autocorrelation {rho1:.2f}; sensor noise gives ~0): the "
+                        "model misses something the log shows (fit more parameters, e.g. ripple_amp, coulomb, "
+                        "cable_k, dist_const; jaxslider compare shows the residual's spectrum), and the noise "
+                        "estimate and the standard errors hold that misfit")
+    elif sensor > 0 and residual_rms > RESIDUAL_WARNING * sensor:
+        warnings.append(f"the residual ({residual_rms:.3g} m RMS, white) is {residual_rms / sensor:.1f} x the starting "
+                        f"stage's sensor noise ({sensor:.3g} m): the sensor is noisier than the stage file says")
     unseen = [fit[j] for j in np.argsort(-touch) if touch[j] > NULL_COMPONENT]
     if unseen:
         warnings.append(f"not determined: {', '.join(unseen)} change together along {n_null} direction(s) that leave y "
@@ -459,7 +465,8 @@ def identify(log: Log, start: Stage, fit=DEFAULT_FIT, config: IdentifyConfig = I
               "seconds": t_fit, "start": {nm: float(coords.theta0[j]) for j, nm in enumerate(fit)},
               "estimates": estimates, "std_errors": std_errors,
               "correlation": [[float(x) for x in row] for row in corr], "residual_rms_m": residual_rms,
-              "noise_std_m": noise_est, "quantum_m": q, "held_out": held, "warnings": warnings,
+              "noise_std_m": noise_est, "quantum_m": q, "residual_lag1_autocorrelation": rho1, "held_out": held,
+              "warnings": warnings,
               "cost_start": c0, "cost_end": c}
     out = IdentifyResult(stage, estimates, std_errors, corr, report, "")
     return out._replace(text=format_report(out))

@@ -177,3 +177,15 @@ def test_y_cannot_tell_the_mechanical_from_the_electrical_scale(experiment):
     moved = replay(read_log(experiment / "run.npz"), Stage(p._replace(m=p.m * 1.1), truth.actuator, truth.nominal, {}),
                    500)
     assert moved.residual_rms > 5 * base.residual_rms  # m alone is seen
+
+
+def test_a_missing_force_is_reported_from_the_residual(experiment, identified):
+    """Fitting without ripple_amp (the hidden stage has 2.5x the start's ripple) leaves a coloured
+    residual far above the noise: reported; with it the residual is white and nothing is said."""
+    log = read_log(experiment / "run.npz")
+    res = identify(log, read_stage_file(experiment / "start.json"), ("c", "L", "a_hat", "w_scale"),
+                   IdentifyConfig(segment=500))
+    assert res.report["residual_lag1_autocorrelation"] > 0.9
+    assert any(w.startswith("the residual is not white") for w in res.report["warnings"])
+    good = json.loads(identified[2].read_text())
+    assert abs(good["residual_lag1_autocorrelation"]) < 0.1 and not any("residual" in w for w in good["warnings"])
