@@ -10,9 +10,12 @@ unfitted `realistic` preset).
    c, L, a_hat, w_scale and ripple_amp (the default four miss the hidden stage's larger ripple: the
    residual is then reported at 7x the sensor noise; `--fit` as given): the fitted stage and its
    uncertainty spec.
-3. Three tunings, `jaxslider tune` defaults otherwise (--iterations as given):
+3. Four tunings, `jaxslider tune` defaults otherwise (--iterations as given):
    fitted  --stage fitted.json --spec fitted-spec.json
-   true    --stage truth.json  --spec fitted-spec.json (the same relative uncertainty about the truth)
+   oracle  --stage truth-model.json --spec fitted-spec.json: the hidden stage with the controller's
+           nominal model equal to it (a perfect identification), the same relative uncertainty
+   true    --stage truth.json  --spec fitted-spec.json: the hidden stage file as written, whose
+           controller keeps Table 1's nominal model (but m)
    preset  --preset realistic  (its default spec, about the unfitted values)
 4. Each evaluated on the hidden stage over 64 noise realizations (no parameter uncertainty: it is
    the one real stage), `jaxslider robustness --stage truth.json --spec noise-only.json --seed 1000`.
@@ -64,7 +67,15 @@ def main() -> None:
         "--fit", a.fit, "--spec-out", p("fitted-spec.json"), "--report", p("identify.json"))
     with open(p("noise-only.json"), "w") as f:
         json.dump({"format": "jaxslider.uncertainty/1", "doc": "the one real stage: sensor noise only", "params": {}}, f)
+    # the oracle: the hidden stage with the controller's nominal model equal to it (what a perfect
+    # identification would give; the hidden stage file itself keeps Table 1's model but for m)
+    from jaxslider.identify import nominal_model
+    from jaxslider.stage import read_stage_file, write_stage_file
+    truth = read_stage_file(p("truth.json"))
+    write_stage_file(p("truth-model.json"), truth._replace(nominal=nominal_model(truth.plant, truth.actuator,
+                                                                                 truth.nominal)))
     tunings = {"fitted": ["--stage", p("fitted.json"), "--spec", p("fitted-spec.json")],
+               "oracle": ["--stage", p("truth-model.json"), "--spec", p("fitted-spec.json")],
                "true": ["--stage", p("truth.json"), "--spec", p("fitted-spec.json")],
                "preset": ["--preset", "realistic"]}
     for name, setup in tunings.items():
@@ -79,11 +90,11 @@ def main() -> None:
     print("\ngains tuned on ... evaluated on the hidden stage, 64 noise realizations, tracking RMS [nm]")
     print(f"{'tuned on':<10}{'mean':>9}{'p95':>9}{'worst':>9}{'mean/true':>11}{'p95/true':>10}")
     key = "tracking_rms"
-    t_mean, t_p95 = rows["true"][key]["mean"], rows["true"][key]["p95"]
+    t_mean, t_p95 = rows["oracle"][key]["mean"], rows["oracle"][key]["p95"]
     for name, r in rows.items():
         s = r[key]
         print(f"{name:<10}{s['mean'] * 1e9:>9.3f}{s['p95'] * 1e9:>9.3f}{s['max'] * 1e9:>9.3f}"
-              f"{s['mean'] / t_mean:>11.3f}{s['p95'] / t_p95:>10.3f}")
+              f"{s['mean'] / t_mean:>13.3f}{s['p95'] / t_p95:>12.3f}")
 
 
 if __name__ == "__main__":

@@ -448,15 +448,7 @@ def identify(log: Log, start: Stage, fit=DEFAULT_FIT, config: IdentifyConfig = I
     plant = base._replace(**{nm: jnp.asarray(v, jnp.float64) for nm, v in estimates.items()
                              if PLANT_SPECS[nm].contains(v)})
     plant = plant._replace(noise_std=jnp.asarray(noise_est, jnp.float64))
-    nominal = dict(start.nominal)
-    for nm in NOMINAL_FIELDS:
-        if nm in estimates and nm in PlantParams._fields and PLANT_SPECS[nm].contains(estimates[nm]):
-            nominal[nm] = estimates[nm]
-    if not force and "w_scale" in estimates:  # the nominal stiffness is W''s at 0, as Table 1's k (PAPER-NOTES 2)
-        k_w = float(plant.w_scale) * magnetic_shape_slope(float(plant.a_hat), float(plant.b_hat), float(plant.k_hat),
-                                                          float(plant.l_y))
-        if k_w >= 0:
-            nominal["k"] = k_w
+    nominal = nominal_model(plant, start.actuator, start.nominal)
     source = f"jaxslider identify: {', '.join(fit)} from a log of {n} periods ({log.meta['source']})"
     from .stage import default_provenance
     stage = Stage(plant, start.actuator, nominal, default_provenance(source))
@@ -470,6 +462,21 @@ def identify(log: Log, start: Stage, fit=DEFAULT_FIT, config: IdentifyConfig = I
               "cost_start": c0, "cost_end": c}
     out = IdentifyResult(stage, estimates, std_errors, corr, report, "")
     return out._replace(text=format_report(out))
+
+
+def nominal_model(plant: PlantParams, actuator: str, fallback: dict) -> dict:
+    """The controller's nominal model of a plant known as `plant` (after identification: the plant
+    is the best estimate there is, with m and R measured and the rest fitted): m, c, R, L, a_hat,
+    b_hat, k_hat its values, k the stiffness at y = 0 of W' (voltage stage, as Table 1's k is,
+    PAPER-NOTES 2) or k_spring (force stage); `fallback`'s value where the plant's is out of range."""
+    out = {nm: float(getattr(plant, nm)) for nm in NOMINAL_FIELDS if nm != "k"}
+    if actuator == "force":
+        out["k"] = float(plant.k_spring)
+    else:
+        out["k"] = float(plant.w_scale) * magnetic_shape_slope(float(plant.a_hat), float(plant.b_hat),
+                                                               float(plant.k_hat), float(plant.l_y))
+    from .controller import CONTROLLER_SPECS
+    return {nm: (v if CONTROLLER_SPECS[nm].contains(v) else float(fallback[nm])) for nm, v in out.items()}
 
 
 def format_report(res: IdentifyResult) -> str:
