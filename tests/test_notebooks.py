@@ -28,7 +28,7 @@ PLOTS = {
 }
 WRITES = {
     "autotune.ipynb": ("realistic-tuned.gains.json", "c/jaxslider_ctrl.h", "c/jaxslider_ctrl.c"),
-    "identify.ipynb": ("run.npz", "fitted.json", "fitted-spec.json", "tuned-fitted.json", "tuned-realistic.json"),
+    "identify.ipynb": ("run.npz", "fitted.json", "fitted-spec.json", "tuned-fitted.json", "eval-fitted.json"),
     "robustness.ipynb": ("realistic-tuned.gains.json", "robustness-report.json"),
 }
 CELL_TIMEOUT = 600  # [s]
