@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import strictload
 from .atomic import atomic_write
 from .logs import check_time_column, csv_table_text, read_csv_table
 
@@ -218,12 +219,7 @@ def check_excitation(exc: Excitation) -> Excitation:
     meta = exc.meta
     if not isinstance(meta, dict):
         raise ExcitationFileError(f"meta is {type(meta).__name__}, expected an object")
-    for k in meta:
-        if k not in META_KEYS:
-            raise ExcitationFileError(f"meta.{k} is an unknown key (known: {', '.join(META_KEYS)})")
-    for k in META_KEYS:
-        if k not in meta:
-            raise ExcitationFileError(f"meta.{k} is missing")
+    strictload.check_keys(meta, META_KEYS, "meta", ExcitationFileError)
     if meta["schema"] != SCHEMA:
         raise ExcitationFileError(f"meta.schema = {meta['schema']!r} is not supported (expected '{SCHEMA}')")
     dt = _number(meta, "dt", positive=True)

@@ -87,14 +87,7 @@ def check_log(log: Log) -> Log:
     meta = log.meta
     if not isinstance(meta, dict):
         raise LogFileError(f"meta is {type(meta).__name__}, expected an object")
-    if getattr(meta, "duplicate", None) is not None:
-        raise LogFileError(f"meta.{meta.duplicate} appears twice")
-    for k in meta:
-        if k not in META_KEYS:
-            raise LogFileError(f"meta.{k} is an unknown key (known: {', '.join(META_KEYS)})")
-    for k in META_KEYS:
-        if k not in meta:
-            raise LogFileError(f"meta.{k} is missing")
+    strictload.check_keys(meta, META_KEYS, "meta", LogFileError)
     if meta["schema"] != SCHEMA:
         raise LogFileError(f"meta.schema = {meta['schema']!r} is not supported (expected '{SCHEMA}')")
     dt = meta["dt"]

@@ -102,14 +102,7 @@ def _quantity(where: str, v, rng, nullable: bool = False) -> float:
 def _section(where: str, obj, specs: dict, nullable=()) -> dict:
     if not isinstance(obj, dict):
         raise StageFileError(f"{where} = {_show(obj)} is {_type_name(obj)}, expected an object")
-    if getattr(obj, "duplicate", None) is not None:
-        raise StageFileError(f"{where}.{obj.duplicate} appears twice")
-    for key in obj:
-        if key not in specs:
-            raise StageFileError(f"{where}.{key} is an unknown key (known in {where}: {', '.join(specs)})")
-    for key in specs:
-        if key not in obj:
-            raise StageFileError(f"{where}.{key} is missing")
+    strictload.check_keys(obj, specs, where, StageFileError)
     return {k: _quantity(f"{where}.{k}", obj[k], rng, k in nullable) for k, rng in specs.items()}
 
 
@@ -121,18 +114,11 @@ def parse_stage_dict(obj) -> Stage:
     """Check a parsed stage-file object strictly and build the `Stage` it describes."""
     if not isinstance(obj, dict):
         raise StageFileError(f"the top level = {_show(obj)} is {_type_name(obj)}, expected an object")
-    if getattr(obj, "duplicate", None) is not None:
-        raise StageFileError(f"{obj.duplicate} appears twice")
     if "schema" not in obj:
         raise StageFileError(f"schema is missing (expected '{SCHEMA}')")
     if obj["schema"] != SCHEMA:
         raise StageFileError(f"schema = {_show(obj['schema'])} is not supported (expected '{SCHEMA}')")
-    for key in obj:
-        if key not in _TOP:
-            raise StageFileError(f"{key} is an unknown key (known at the top level: {', '.join(_TOP)})")
-    for key in _TOP:
-        if key not in obj:
-            raise StageFileError(f"{key} is missing")
+    strictload.check_keys(obj, _TOP, "", StageFileError)
     actuator = obj["actuator"]
     if not isinstance(actuator, str) or actuator not in ACTUATORS:
         raise StageFileError(f"actuator = {_show(actuator)} is not allowed (allowed: 'voltage', 'force')")

@@ -106,6 +106,22 @@ def first_duplicate(obj) -> str | None:
     return None
 
 
+def check_keys(obj: dict, known, where: str = "", error=StrictLoadError) -> None:
+    """Raise error naming obj's first duplicate, then first unknown, then first missing key (every
+    key of `known` is required). where: the object's dotted path ('' for the top level)."""
+    name = (lambda k: f"{where}.{k}") if where else str
+    label = where or "the top level"
+    dup = getattr(obj, "duplicate", None)
+    if dup is not None:
+        raise error(f"{name(dup)} appears twice")
+    for k in obj:
+        if k not in known:
+            raise error(f"{name(k)} is an unknown key (known in {label}: {', '.join(known)})")
+    for k in known:
+        if k not in obj:
+            raise error(f"{name(k)} is missing")
+
+
 def raise_duplicates(obj, path, error=StrictLoadError) -> None:
     """Raise error("PATH: KEY appears twice") for the first duplicate key in obj."""
     dup = first_duplicate(obj)
