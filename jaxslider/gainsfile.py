@@ -273,14 +273,7 @@ def _check_object(where: str, obj, layout: dict) -> dict:
     label = where or "the top level"
     if not isinstance(obj, dict):
         raise GainsFileError(f"{label} = {_show(obj)} is {_type_name(obj)}, expected an object")
-    if getattr(obj, "duplicate", None) is not None:
-        raise GainsFileError(f"{_join(where, obj.duplicate)} appears twice")
-    for key in obj:
-        if key not in layout:
-            raise GainsFileError(f"{_join(where, key)} is an unknown key (known in {label}: {', '.join(layout)})")
-    for key in layout:
-        if key not in obj:
-            raise GainsFileError(f"{_join(where, key)} is missing")
+    strictload.check_keys(obj, layout, where, GainsFileError)
     out = {}
     for key, spec in layout.items():
         w = _join(where, key)
@@ -311,12 +304,7 @@ def parse_gains_dict(obj: Any) -> GainsFile:
         raise GainsFileError(f"controller.kernel.n_centres = {kn['n_centres']} is more than the largest allowed, {MAX_CENTRES}")
     if kn["recipe"] == "grid" and math.isqrt(kn["n_centres"]) ** 2 != kn["n_centres"]:
         raise GainsFileError(f"controller.kernel.n_centres = {kn['n_centres']} must be a perfect square with recipe 'grid'")
-    try:
-        created = datetime.datetime.fromisoformat(v["provenance"]["created"])
-    except ValueError:
-        raise GainsFileError(f"provenance.created = {_show(v['provenance']['created'])} is not an ISO 8601 time") from None
-    if created.tzinfo is None:
-        raise GainsFileError(f"provenance.created = {_show(v['provenance']['created'])} has no time zone")
+    strictload.check_time(v["provenance"]["created"], "provenance.created", GainsFileError)
 
     values = {}
     for name, path in _CONTROLLER_MAP.items():

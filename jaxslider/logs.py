@@ -112,12 +112,7 @@ def check_log(log: Log) -> Log:
     for k in ("jaxslider_version", "created", "note"):
         if not isinstance(meta[k], str):
             raise LogFileError(f"meta.{k} = {meta[k]!r} must be a string")
-    try:
-        created = datetime.datetime.fromisoformat(meta["created"])
-    except ValueError:
-        raise LogFileError(f"meta.created = {meta['created']!r} is not an ISO 8601 time") from None
-    if created.tzinfo is None:
-        raise LogFileError(f"meta.created = {meta['created']!r} has no time zone")
+    strictload.check_time(meta["created"], "meta.created", LogFileError)
 
     sig = log.signals
     for k in sig:

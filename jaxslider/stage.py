@@ -125,12 +125,7 @@ def parse_stage_dict(obj) -> Stage:
     plant = _section("plant", obj["plant"], PLANT_SPECS, nullable=("u_max",))
     nominal = _section("nominal_model", obj["nominal_model"], _NOMINAL_SPECS)
     prov = _error(_check_object, "provenance", obj["provenance"], PROVENANCE_LAYOUT)
-    try:
-        created = datetime.datetime.fromisoformat(prov["created"])
-    except ValueError:
-        raise StageFileError(f"provenance.created = {_show(prov['created'])} is not an ISO 8601 time") from None
-    if created.tzinfo is None:
-        raise StageFileError(f"provenance.created = {_show(prov['created'])} has no time zone")
+    strictload.check_time(prov["created"], "provenance.created", StageFileError)
     p = PlantParams(**{k: jnp.asarray(plant[k], jnp.float64) for k in PlantParams._fields})
     return Stage(p, actuator, nominal, dict(prov))
 

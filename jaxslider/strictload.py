@@ -122,6 +122,20 @@ def check_keys(obj: dict, known, where: str = "", error=StrictLoadError) -> None
             raise error(f"{name(k)} is missing")
 
 
+def check_time(value, where: str, error=StrictLoadError):
+    """value as a datetime, or raise error: it must be an ISO 8601 time with a time zone."""
+    import datetime
+    text = json.dumps(value, default=str)  # as the file has it
+    shown = text if len(text) <= 40 else text[:37] + "..."
+    try:
+        t = datetime.datetime.fromisoformat(value)
+    except (TypeError, ValueError):
+        raise error(f"{where} = {shown} is not an ISO 8601 time") from None
+    if t.tzinfo is None:
+        raise error(f"{where} = {shown} has no time zone")
+    return t
+
+
 def raise_duplicates(obj, path, error=StrictLoadError) -> None:
     """Raise error("PATH: KEY appears twice") for the first duplicate key in obj."""
     dup = first_duplicate(obj)
