@@ -25,7 +25,8 @@ import scipy.linalg
 
 from .gains import Gains
 from .ranges import Range
-from .kernel import ShapeConfig, ShapeState, generalized_gaussian, shape_init, shape_update, validate_shape
+from .kernel import ShapeConfig, ShapeState, shape_init, shape_update, validate_shape
+from .observers import OBSERVERS, OBSERVERS_NAMES, ObserverState, Signals  # noqa: F401  (ObserverState: KLMS)
 from .reference import RefSample
 
 
@@ -35,6 +36,7 @@ FORCE_TO_VOLTAGE = ("deadbeat", "static", "none")
 CENTRES = ("grid", "normal")
 IDEAL_INIT = ("reference", "plant")
 IDEAL_MODELS = ("exact", "zoh")
+OBSERVER_CHOICES = OBSERVERS_NAMES  # 'klms' (the paper), 'dob', 'eso' (observers.py)
 
 
 @dataclass(frozen=True)
@@ -56,6 +58,9 @@ class ControllerConfig:
     surface: str = "consistent"  # 'consistent' (PAPER-NOTES 1) | 'literal' (Eq. 29 as printed)
     differentiator: str = "difference"  # 'difference' (backward differences) | 'filtered'
     compensation: bool = True  # use K* Delta_hat in f_u (Eq. 33)
+    # observer of Delta (observers.py): 'klms' (Eq. 13-25), 'dob' (Q-filter disturbance observer,
+    # bandwidth gains.omega_dob) or 'eso' (extended state observer, bandwidth gains.omega_eso)
+    observer: str = "klms"
     ideal_init: str = "reference"  # ideal model starts at r(0) ('reference') or at the first sample ('plant')
     # ideal model (Eq. 3 driven by Eq. 32) over a period: 'exact' (its closed loop, no hold) or
     # 'zoh' (Eq. 3 open loop with f_u* held: discrete poles off the designed ones; PAPER-NOTES 7)
@@ -87,7 +92,7 @@ CONTROLLER_SPECS: dict[str, Range] = {
 }
 _PAIR_SPECS = {"state_offset": Range("m, m/s"), "state_scale": Range("m, m/s", 0.0)}
 _CHOICES = {"surface": SURFACES, "differentiator": DIFFERENTIATORS, "force_to_voltage": FORCE_TO_VOLTAGE,
-            "centres": CENTRES, "ideal_init": IDEAL_INIT, "ideal_model": IDEAL_MODELS}
+            "centres": CENTRES, "ideal_init": IDEAL_INIT, "ideal_model": IDEAL_MODELS, "observer": OBSERVER_CHOICES}
 
 
 def validate_controller(cfg: "ControllerConfig") -> None:
@@ -180,7 +185,7 @@ def filter_matrices(omega_f, dt):
 class Constants(NamedTuple):
     """What the controller derives once per rollout from (gains, cfg)."""
 
-    centres: jnp.ndarray  # (N, 2) kernel dictionary, normalised units
+    observer: object  # the observer's constants (observers.py): KLMS (N, 2) dictionary; DOB/ESO LinearMatrices
     ideal_Ad: jnp.ndarray  # (2, 2) ideal model over a period (`ideal_model_matrices`)
     ideal_Bd: jnp.ndarray  # (2,) [s^2/kg, s/kg] ('zoh'; 0 for 'exact')
     filt_Ad: jnp.ndarray  # (3, 3)
@@ -211,22 +216,14 @@ def controller_constants(gains: Gains, cfg: ControllerConfig) -> Constants:
         fA, fB = filter_matrices(gains.omega_f, cfg.dt)
     else:
         fA, fB = jnp.eye(3), jnp.zeros(3)
-    return Constants(jnp.asarray(dictionary(cfg)), Ad, Bd, fA, fB, ramp_state(cfg, fA, gains.omega_f),
+    return Constants(OBSERVERS[cfg.observer].constants(gains, cfg), Ad, Bd, fA, fB, ramp_state(cfg, fA, gains.omega_f),
                      jnp.asarray(math.exp(-cfg.R * cfg.dt / cfg.L)))
-
-
-class ObserverState(NamedTuple):
-    """KLMS observer (Eq. 20)."""
-
-    y_hat: jnp.ndarray  # () position estimate [m]
-    v_hat: jnp.ndarray  # () velocity estimate [m/s]
-    w: jnp.ndarray  # (N,) kernel weights [N]
 
 
 class ControllerState(NamedTuple):
     k: jnp.ndarray  # () periods done (int); the first sample initialises the differentiators
     ideal: jnp.ndarray  # (2,) ideal model (Eq. 3) at this period: (e*, e*') [m, m/s] for 'exact', (y*, y*') for 'zoh'
-    observer: ObserverState
+    observer: NamedTuple  # the observer's state: KLMS ObserverState, DOB/ESO observers.LinearState
     shape: ShapeState
     diff_y: jnp.ndarray  # (3,) differentiator of y: (y, y', y'') [m, m/s, m/s^2]
     diff_e: jnp.ndarray  # (3,) differentiator of e = y - y*
@@ -251,10 +248,9 @@ class ControlOutput(NamedTuple):
 
 def controller_init(gains: Gains, cfg: ControllerConfig) -> ControllerState:
     z = jnp.zeros((), jnp.float64)
-    n = cfg.n_centres
     return ControllerState(
         k=jnp.zeros((), jnp.int32), ideal=jnp.zeros(2),
-        observer=ObserverState(z, z, jnp.zeros((n,), jnp.float64)),
+        observer=OBSERVERS[cfg.observer].init(gains, cfg),
         shape=shape_init(gains.sigma, gains.gamma0, 2, cfg.shape),
         diff_y=jnp.zeros(3), diff_e=jnp.zeros(3), s_prev=z, f_q=z, df_q=z, i_model=z)
 
@@ -344,10 +340,10 @@ def controller_step(gains: Gains, consts: Constants, cfg: ControllerConfig,
     x = normalise_state(cfg, y_meas, v_meas)
     shape = shape_update(state.shape, x, gains.eta_gamma, T, cfg.shape)
 
-    # Step 4: uncertainty estimate (Eq. 13-16).
-    obs = state.observer
-    kx = generalized_gaussian(x, consts.centres, shape.sigma, shape.gamma)  # Eq. 14
-    delta_hat = obs.w @ kx  # Eq. 13
+    # Step 4: uncertainty estimate (KLMS: Eq. 13-16; or DOB, ESO: observers.py).
+    observer = OBSERVERS[cfg.observer]
+    sig = Signals(first, y_meas, v_meas, x, shape.sigma, shape.gamma)
+    delta_hat, obs_aux = observer.estimate(consts.observer, state.observer, sig)
 
     # Step 5: ideal model input (Eq. 32).
     f_u_star = cfg.m / gains.p3 * (-gains.p1 * e_star - gains.p2 * de_star) - f0(cfg, y_star, v_star) + cfg.m * ref.ddr
@@ -366,19 +362,12 @@ def controller_step(gains: Gains, consts: Constants, cfg: ControllerConfig,
 
     u, i_des = force_to_voltage(cfg, consts, f_u, y_meas, v_meas, state.i_model)
 
-    # Observer update over the period with f_u held (Eq. 20, 23-25), forward Euler.
-    ey, ev = y_meas - obs.y_hat, v_meas - obs.v_hat
-    v1 = gains.G1 * ey  # Eq. 23
-    v2 = gains.p_y * ey + f0(cfg, ey, ev) / cfg.m + gains.G2 * ev  # Eq. 24
-    v3 = kx * ev / (cfg.m * gains.p_eps * (cfg.eps_norm + kx @ kx))  # Eq. 25, regularised
-    observer = ObserverState(
-        y_hat=obs.y_hat + T * (obs.v_hat + v1),
-        v_hat=obs.v_hat + T * ((f0(cfg, obs.y_hat, obs.v_hat) + delta_hat + f_u) / cfg.m + v2),
-        w=obs.w + T * v3)
+    # Observer update over the period with f_u held (KLMS: Eq. 20, 23-25, forward Euler).
+    obs_state = observer.update(gains, cfg, consts.observer, state.observer, obs_aux, sig, f_u)
 
     q = jnp.stack([e_star, de_star] if cfg.ideal_model == "exact" else [y_star, v_star])
     new = ControllerState(
-        k=state.k + 1, ideal=consts.ideal_Ad @ q + consts.ideal_Bd * f_u_star, observer=observer, shape=shape,
+        k=state.k + 1, ideal=consts.ideal_Ad @ q + consts.ideal_Bd * f_u_star, observer=obs_state, shape=shape,
         diff_y=diff_y, diff_e=diff_e, s_prev=s,
         f_q=state.f_q + T * state.df_q + 0.5 * T**2 * ddf_q, df_q=state.df_q + T * ddf_q,
         i_model=i_des)

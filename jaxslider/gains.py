@@ -36,6 +36,8 @@ class Gains(NamedTuple):
     gamma0: jnp.ndarray  # kernel shape (initial value when adapted), gamma > 0   (Eq. 15, 42)
     eta_gamma: jnp.ndarray  # shape-adaptation rate  [1/s]                        (Eq. 42)
     omega_f: jnp.ndarray  # bandwidth of the filtered differentiator [rad/s] (unused with finite differences)
+    omega_dob: jnp.ndarray  # DOB Q-filter bandwidth, Q = w^2/(s + w)^2 [rad/s] (observer 'dob' only; observers.py)
+    omega_eso: jnp.ndarray  # ESO bandwidth, error polynomial (s + w)^3 [rad/s] (observer 'eso' only; observers.py)
 
 
 _INF = math.inf
@@ -59,6 +61,8 @@ GAIN_SPECS: dict[str, Range] = {
     "gamma0": Range("-", 0.0, _INF, doc="kernel shape (2 = Gaussian, 1 = Laplace)"),
     "eta_gamma": Range("1/s", 0.0, _INF, low_open=False, doc="shape adaptation rate"),
     "omega_f": Range("rad/s", 0.0, _INF, doc="filtered-differentiator bandwidth"),
+    "omega_dob": Range("rad/s", 0.0, _INF, doc="DOB Q-filter bandwidth (observer 'dob')"),
+    "omega_eso": Range("rad/s", 0.0, _INF, doc="ESO bandwidth (observer 'eso')"),
 }
 assert tuple(GAIN_SPECS) == Gains._fields
 
@@ -97,9 +101,12 @@ def gains_to_dict(gains: Gains) -> dict[str, float]:
 # omega_f is not in the paper (it differentiates y); 2*pi*2 kHz (stable with Table 1 p4, p5 without
 # delay; 1 kHz is not) is used when the filtered
 # differentiator is selected.
+OMEGA_DOB_DEFAULT = 2 * math.pi * 200.0
+OMEGA_ESO_DEFAULT = 2 * math.pi * 200.0
 PAPER_GAINS = dict(
     p1=625_000.0, p2=5000.0, p3=10.0, p4=5_250_000.0, p5=5000.0,
     K1=500.0, K2=200.0, gamma1=0.8, gamma2=0.7, K_star=0.9, Delta_bar=100.0,
     G1=10.0, G2=10.0, p_y=100.0, p_eps=7.0, sigma=0.1, gamma0=2.0, eta_gamma=0.1,
     omega_f=2 * math.pi * 2000.0,
+    omega_dob=OMEGA_DOB_DEFAULT, omega_eso=OMEGA_ESO_DEFAULT,
 )

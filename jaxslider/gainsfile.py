@@ -20,7 +20,8 @@ import numpy as np
 
 from . import strictload
 from .atomic import atomic_write
-from .controller import CENTRES, MAX_CENTRES, DIFFERENTIATORS, FORCE_TO_VOLTAGE, IDEAL_INIT, IDEAL_MODELS, SURFACES, ControllerConfig, dictionary
+from .controller import (CENTRES, MAX_CENTRES, DIFFERENTIATORS, FORCE_TO_VOLTAGE, IDEAL_INIT, IDEAL_MODELS, OBSERVER_CHOICES,
+                         SURFACES, ControllerConfig, dictionary)
 from .gains import GAIN_SPECS, Gains, make_gains
 from .kernel import STATISTICS, ShapeConfig
 from .ranges import Range
@@ -81,6 +82,8 @@ CONTROLLER_LAYOUT = {
     "differentiator": Field("enum", allowed=DIFFERENTIATORS,
                             doc="'difference' (backward differences) or 'filtered' (3rd-order filter, bandwidth gains.omega_f)"),
     "compensation": Field("bool", doc="subtract K* Delta_hat in f_u (Eq. 33)"),
+    "observer": Field("enum", allowed=OBSERVER_CHOICES,
+                      doc="observer of Delta: 'klms' (Eq. 13-25), 'dob' (Q-filter DOB, bandwidth gains.omega_dob) or 'eso' (extended state observer, bandwidth gains.omega_eso)"),
     "surface": Field("enum", allowed=SURFACES, doc="'consistent' (PAPER-NOTES 1) or 'literal' (Eq. 29 as printed)"),
     "ideal_init": Field("enum", allowed=IDEAL_INIT, doc="ideal model starts at r(0) ('reference') or at the first sample at rest ('plant')"),
     "ideal_model": Field("enum", allowed=IDEAL_MODELS,
@@ -134,7 +137,7 @@ _CONTROLLER_MAP = {
     "R": ("force_to_voltage", "R"), "L": ("force_to_voltage", "L"), "a_hat": ("force_to_voltage", "a_hat"),
     "b_hat": ("force_to_voltage", "b_hat"), "k_hat": ("force_to_voltage", "k_hat"),
     "force_to_voltage": ("force_to_voltage", "mode"), "surface": ("surface",), "differentiator": ("differentiator",),
-    "compensation": ("compensation",), "ideal_init": ("ideal_init",), "ideal_model": ("ideal_model",),
+    "compensation": ("compensation",), "observer": ("observer",), "ideal_init": ("ideal_init",), "ideal_model": ("ideal_model",),
     "centres": ("kernel", "recipe"),
     "n_centres": ("kernel", "n_centres"), "grid_extent": ("kernel", "grid_extent"), "centre_seed": ("kernel", "centre_seed"),
     "state_offset": ("kernel", "state_offset"), "state_scale": ("kernel", "state_scale"), "eps_norm": ("kernel", "eps_norm"),

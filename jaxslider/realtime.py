@@ -53,7 +53,9 @@ def _no_duplicates(pairs):
 # Keys added to jaxslider.gains/1 after files had been written without them. A file that lacks one
 # is read with the value that reproduces what it ran with (the behaviour before the key existed);
 # every other key stays required. gainsfile.parse_gains_dict fills them in the same way.
-ADDED_KEYS = {("controller", "shape", "statistic"): "pooled", ("controller", "ideal_model"): "zoh"}
+ADDED_KEYS = {("controller", "shape", "statistic"): "pooled", ("controller", "ideal_model"): "zoh",
+              ("controller", "observer"): "klms",  # the DOB and ESO came later; their gains act only with them
+              ("gains", "omega_dob"): 2 * math.pi * 200.0, ("gains", "omega_eso"): 2 * math.pi * 200.0}
 
 
 def fill_added_keys(obj) -> dict:
@@ -112,7 +114,7 @@ def _bool(d, dotted) -> bool:
 
 
 GAIN_NAMES = ("p1", "p2", "p3", "p4", "p5", "K1", "K2", "gamma1", "gamma2", "K_star", "Delta_bar",
-              "G1", "G2", "p_y", "p_eps", "sigma", "gamma0", "eta_gamma", "omega_f")
+              "G1", "G2", "p_y", "p_eps", "sigma", "gamma0", "eta_gamma", "omega_f", "omega_dob", "omega_eso")
 
 
 # --------------------------------------------------------------------------------------------
@@ -170,6 +172,39 @@ def filter_matrices(w, dt):
     A = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [-w**3, -3 * w**2, -3 * w, w**3], [0.0, 0.0, 0.0, 0.0]])
     E = scipy.linalg.expm(A * dt)
     return E[:3, :3].copy(), E[:3, 3].copy()
+
+
+def dob_design(w, m, c, k):
+    """DOB (observers.dob_design): Delta_hat = Q(s) ((m s^2 + c s + k) y - f_u), Q = w^2/(s + w)^2.
+    Returns (A, By, Bf, C, Dy) of x' = A x + By y + Bf f_u, Delta_hat = C x + Dy y."""
+    A = w * np.array([[-2.0, 1.0], [-1.0, 0.0]])
+    return (A, np.array([w**2 * (c - 2.0 * m * w), w * (k - m * w**2)]), np.array([0.0 * w, -w]),
+            np.array([1.0, 0.0]), m * w**2)
+
+
+def eso_design(w, m, c, k):
+    """Linear ESO on (y, v, d), error polynomial (s + w)^3 (observers.eso_design)."""
+    l1 = 3.0 * w - c / m
+    l2 = 3.0 * w**2 - k / m - l1 * c / m
+    l3 = w**3
+    A = np.array([[-l1, w, 0.0], [(-k / m - l2) / w, 0.0 - c / m, w], [-l3 / w**2, 0.0, 0.0]])
+    return A, np.array([l1, l2 / w, l3 / w**2]), np.array([0.0, 1.0 / (m * w), 0.0]), np.array([0.0, 0.0, m * w**2]), 0.0
+
+
+def discretise(design, dt, k):
+    """y linear between samples, f_u held (observers.discretise): (Phi, Gy, Gf, H, J, x_init) of
+    xi_{k+1} = Phi xi_k + Gy y_k + Gf f_u_k, Delta_hat_k = H xi_k + J y_k, xi_0 = x_init y_0."""
+    A, By, Bf, C, Dy = design
+    n = A.shape[0]
+    a = np.max(np.abs(A)) * dt  # input columns scaled to the size of A dt
+    sy, sf = (b if b > 0 else 1.0 for b in (np.max(np.abs(By)) * dt / a, np.max(np.abs(Bf)) * dt / a))
+    M = np.zeros((n + 3, n + 3))
+    M[:n, :n], M[:n, n], M[:n, n + 1], M[n, n + 2] = A * dt, By * dt / sy, Bf * dt / sf, 1.0
+    E = scipy.linalg.expm(M)
+    Phi, G0y, G0f, G1y = E[:n, :n].copy(), E[:n, n] * sy, E[:n, n + 1] * sf, E[:n, n + 2] * sy
+    Gy = G0y + (Phi - np.eye(n)) @ G1y
+    x_init = np.linalg.solve(np.eye(n) - Phi, Gy + k * G0f)
+    return Phi, Gy, G0f, C.copy(), float(Dy + C @ G1y), x_init
 
 
 def ramp_state(differentiator, fA, w, dt):
@@ -234,6 +269,7 @@ class Controller:
         self.R, self.L, self.a_hat, self.b_hat, self.k_hat = (_num(obj, fv + n) for n in ("R", "L", "a_hat", "b_hat", "k_hat"))
         self.differentiator = _str(obj, C + "differentiator", ("difference", "filtered"))
         self.compensation = _bool(obj, C + "compensation")
+        self.observer = _str(obj, C + "observer", ("klms", "dob", "eso"))
         self.surface = _str(obj, C + "surface", ("consistent", "literal"))
         self.ideal_init = _str(obj, C + "ideal_init", ("reference", "plant"))
         self.ideal_model = _str(obj, C + "ideal_model", ("exact", "zoh"))
@@ -275,6 +311,12 @@ class Controller:
         self._ramp = self.diff_ramp.tolist()
         self._iA, self._iB = self.ideal_Ad.tolist(), self.ideal_Bd.tolist()
         self.elec_a = math.exp(-self.R * self.dt / self.L)
+        if self.observer != "klms":  # DOB / ESO: one linear filter (observers.py)
+            design = (dob_design(self.g["omega_dob"], self.m, self.c, self.k) if self.observer == "dob"
+                      else eso_design(self.g["omega_eso"], self.m, self.c, self.k))
+            self.lin = discretise(design, self.dt, self.k)
+            self._lPhi, self._lGy, self._lGf, self._lH, self._lJ, self._lx0 = (
+                x.tolist() if isinstance(x, np.ndarray) else x for x in self.lin)
         self._half_t2 = 0.5 * self.dt**2
         self.gfac0 = shape_factor(self.g["gamma0"])  # g(gamma0), Eq. 16
         self.kurt0 = kurtosis(self.g["gamma0"])  # K(gamma0), Eq. 40
@@ -299,6 +341,7 @@ class Controller:
         self.ideal = (0.0, 0.0)  # (e*, e*') for 'exact', (y*, y*') for 'zoh' (ControllerState.ideal)
         self.y_hat = self.v_hat = 0.0
         self.w.fill(0.0)
+        self.obs_x = [0.0] * len(self._lx0) if self.observer != "klms" else []  # DOB / ESO state xi
         self._gfac, self._gamma_cached = self.gfac0, g["gamma0"]
         # shape_init
         self.sh_count = self.prior_count
@@ -413,8 +456,13 @@ class Controller:
         sigma, gamma = self.sh_sigma, self.sh_gamma
 
         # Step 4: estimate
-        kx = self._kernel(x0, x1, sigma, gamma)  # Eq. 14
-        delta_hat = float(np.dot(self.w, kx))  # Eq. 13
+        if self.observer == "klms":
+            kx = self._kernel(x0, x1, sigma, gamma)  # Eq. 14
+            delta_hat = float(np.dot(self.w, kx))  # Eq. 13
+        else:  # DOB / ESO: Delta_hat = H xi + J y (observers._linear_estimate)
+            xi = [a * y_meas for a in self._lx0] if first else self.obs_x
+            H = self._lH
+            delta_hat = sum(H[i] * xi[i] for i in range(len(xi))) + self._lJ * y_meas
 
         # Step 5: ideal model input
         f0s = self.f0(y_star, v_star)
@@ -443,19 +491,24 @@ class Controller:
         else:
             u = f_u
 
-        # observer (Eq. 20, 23-25), forward Euler; weights in place
-        ey, ev = y_meas - self.y_hat, v_meas - self.v_hat
-        v1 = g["G1"] * ey
-        v2 = g["p_y"] * ey + self.f0(ey, ev) / self.m + g["G2"] * ev
-        kk = float(np.dot(kx, kx))
-        b = self._b
-        np.multiply(kx, ev, out=b)
-        np.divide(b, self.m * g["p_eps"] * (self.eps_norm + kk), out=b)  # v3 (Eq. 25, regularised)
-        np.multiply(b, T, out=b)
-        np.add(self.w, b, out=self.w)
-        y_hat, v_hat = self.y_hat, self.v_hat
-        self.y_hat = y_hat + T * (v_hat + v1)
-        self.v_hat = v_hat + T * ((self.f0(y_hat, v_hat) + delta_hat + f_u) / self.m + v2)
+        # observer over the period with f_u held
+        if self.observer == "klms":  # Eq. 20, 23-25, forward Euler; weights in place
+            ey, ev = y_meas - self.y_hat, v_meas - self.v_hat
+            v1 = g["G1"] * ey
+            v2 = g["p_y"] * ey + self.f0(ey, ev) / self.m + g["G2"] * ev
+            kk = float(np.dot(kx, kx))
+            b = self._b
+            np.multiply(kx, ev, out=b)
+            np.divide(b, self.m * g["p_eps"] * (self.eps_norm + kk), out=b)  # v3 (Eq. 25, regularised)
+            np.multiply(b, T, out=b)
+            np.add(self.w, b, out=self.w)
+            y_hat, v_hat = self.y_hat, self.v_hat
+            self.y_hat = y_hat + T * (v_hat + v1)
+            self.v_hat = v_hat + T * ((self.f0(y_hat, v_hat) + delta_hat + f_u) / self.m + v2)
+        else:  # DOB / ESO: xi <- Phi xi + Gy y + Gf f_u (observers._linear_update)
+            P, Gy, Gf = self._lPhi, self._lGy, self._lGf
+            n = len(xi)
+            self.obs_x = [sum(P[i][j] * xi[j] for j in range(n)) + Gy[i] * y_meas + Gf[i] * f_u for i in range(n)]
 
         Ad, Bd = self._iA, self._iB
         q0, q1 = (e_star, de_star) if self.ideal_model == "exact" else (y_star, v_star)

@@ -115,12 +115,20 @@ def _variant(name):
     if name == "scurve reference":
         q = _dur(p, 0.2)
         return q._replace(config=dataclasses.replace(q.config, reference=js.Reference(kind="scurve")))
+    if name in ("dob observer", "eso observer"):  # a whole 2 s paper run (issue 16 item 2)
+        return with_controller(p, observer=name.split()[0])
+    if name == "eso observer, realistic":  # delay, saturation, quantised y
+        return with_controller(js.get_preset("realistic"), observer="eso")
+    if name == "dob observer, filtered, plant init":
+        q = with_controller(_dur(p, 0.3), observer="dob", differentiator="filtered", ideal_init="plant")
+        return q._replace(config=dataclasses.replace(q.config, y0=2e-5))
     raise KeyError(name)
 
 
 VARIANTS = ["filtered", "literal surface", "static conversion", "force output (nominal)", "ideal_init plant",
             "no compensation", "zoh ideal model", "zoh ideal model, plant init", "filtered, sine reference",
-            "shape adaptation", "shape adaptation, pooled", "normal centres", "sine reference", "scurve reference"]
+            "shape adaptation", "shape adaptation, pooled", "normal centres", "sine reference", "scurve reference",
+            "dob observer", "eso observer", "eso observer, realistic", "dob observer, filtered, plant init"]
 
 
 def _jax_reference(preset, traj):
@@ -149,6 +157,11 @@ def test_every_branch_matches_the_jax_simulation(tmp_path, name):
         assert g.max() - g.min() > 1.0 and np.ptp(np.asarray(traj.sigma)) > 0.1
     if name == "no compensation":
         assert np.max(np.abs(out["delta_hat"])) > 0  # estimated, not used
+    if "observer" in name:
+        # delta_hat is small beside the terms it is the difference of (DOB: w^2 m y ~ 1e5 x delta_hat)
+        assert rel(out["delta_hat"], traj.delta_hat) <= 1e-7, rel(out["delta_hat"], traj.delta_hat)
+        print(f"{name}: numpy vs JAX u {rel(out['u'], traj.u):.3g}, delta_hat {rel(out['delta_hat'], traj.delta_hat):.3g} "
+              f"over {len(out['u'])} periods")
 
 
 def test_realtime_does_not_import_jax(tmp_path):
