@@ -101,6 +101,22 @@ def test_whole_run_reproduces_the_numpy_loop(tmp_path, name):
     assert rel(u_c, traj.u) <= TOL
 
 
+@pytest.mark.parametrize("observer", ["dob", "eso"])
+def test_new_observers_whole_run_reproduce_the_jax_simulation(tmp_path, observer):
+    """The DOB and ESO in the closed loop (a 2 s paper run): C against JAX and numpy."""
+    preset = js.get_preset("paper")
+    preset = preset._replace(config=dataclasses.replace(preset.config, controller=_ctrl(observer=observer)))
+    traj = js.simulate(*preset)
+    y = np.asarray(traj.y_meas)
+    assert y.size == 20000
+    obj = preset_obj(preset)
+    u_c = run_driver(build(tmp_path, obj), "ctrl", y, tmp_path)
+    u_np = realtime.Controller.from_dict(obj).run(y)
+    print(f"{observer}: C vs numpy {rel(u_c, u_np):.3g}, C vs JAX {rel(u_c, traj.u):.3g} over {y.size} periods")
+    assert rel(u_c, u_np) <= TOL
+    assert rel(u_c, traj.u) <= TOL
+
+
 def _ctrl(**changes):
     return dataclasses.replace(js.get_preset("paper").config.controller, **changes)
 
@@ -119,6 +135,9 @@ VARIANTS = {
     "adapt pooled": dict(shape=js.get_preset("paper").config.controller.shape._replace(adapt_sigma=True, adapt_gamma=True,
                                                                                        statistic="pooled")),
     "normal centres": dict(centres="normal", n_centres=37, centre_seed=5),
+    "dob": dict(observer="dob"),
+    "eso": dict(observer="eso"),
+    "dob filtered": dict(observer="dob", differentiator="filtered"),
 }
 REFS = {"sine": js.Reference(kind="sine", amplitude=3e-4, offset=1e-4, freq=3.0),
         "scurve": js.Reference(kind="scurve", start=0.2, move_time=0.4, distance=-1e-3)}
