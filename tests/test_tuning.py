@@ -362,6 +362,17 @@ def test_tuned_gamma0_is_bounded_below_by_1():
     assert default_bounds(cfg)["gamma0"] == (1.5, 8.0)
 
 
+def test_observer_gains_are_frozen_where_they_cannot_act():
+    """omega_dob and omega_eso act only with their observer; the KLMS gains only with the KLMS."""
+    from tuning.job import default_frozen
+    cfg = get_preset("realistic").config
+    klms = ("G1", "G2", "p_y", "p_eps", "sigma", "gamma0")
+    assert {"omega_dob", "omega_eso"} <= set(default_frozen(cfg)) and not set(klms) & set(default_frozen(cfg))
+    for obs, other in (("dob", "omega_eso"), ("eso", "omega_dob")):
+        frozen = set(default_frozen(dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, observer=obs))))
+        assert f"omega_{obs}" not in frozen and other in frozen and set(klms) <= frozen, obs
+
+
 def test_ideal_model_poles_are_frozen_where_they_cannot_act():
     """With the exact ideal model started on r (the default), y* = r (tests/test_ideal_model.py): p1-p3
     have no effect, so tune does not spend iterations on them; they are tuned where they act."""

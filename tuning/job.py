@@ -43,9 +43,15 @@ def default_frozen(config) -> tuple[str, ...]:
     frozen = ["Delta_bar"]
     if config.controller.differentiator != "filtered":
         frozen.append("omega_f")
-    if not config.controller.shape.adapt_gamma:
-        frozen.append("eta_gamma")
     c = config.controller
+    if not c.shape.adapt_gamma or c.observer != "klms":
+        frozen.append("eta_gamma")
+    if c.observer != "dob":
+        frozen.append("omega_dob")
+    if c.observer != "eso":
+        frozen.append("omega_eso")
+    if c.observer != "klms":  # the KLMS observer's gains and kernel do not act with the DOB or the ESO
+        frozen += ["G1", "G2", "p_y", "p_eps", "sigma", "gamma0"]
     if c.ideal_model == "exact" and c.ideal_init == "reference":
         frozen += ["p1", "p2", "p3"]  # the exact ideal model started on r is y* = r: its poles do not act
     return tuple(frozen)
