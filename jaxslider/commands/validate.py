@@ -22,7 +22,7 @@ def run(args) -> int:
     print("  gains:      " + ", ".join(f"{n} {float(getattr(g, n)):g}" for n in Gains._fields))
     print(f"  controller: dt {c.dt:g} s ({1 / c.dt:g} Hz), surface {c.surface}, differentiator {c.differentiator}, "
           f"compensation {_onoff(c.compensation)}, force_to_voltage {c.force_to_voltage}, ideal_init {c.ideal_init}, "
-          f"ideal_model {c.ideal_model}")
+          f"ideal_model {c.ideal_model}, observer {c.observer}")
     print(f"  nominal:    m {c.m:g} kg, c {c.c:g} N s/m, k {c.k:g} N/m; R {c.R:g} ohm, L {c.L:g} H, "
           f"a_hat {c.a_hat:g}, b_hat {c.b_hat:g}, k_hat {c.k_hat:g}")
     extent = f"extent {c.grid_extent:g}" if c.centres == "grid" else f"seed {c.centre_seed}"
