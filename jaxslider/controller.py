@@ -1,5 +1,6 @@
-"""The controller, one control period at a time: differentiator, ideal model, KLMS observer,
-kernel shape adaptation, sliding mode law and force-to-voltage conversion.
+"""The controller, one control period at a time: differentiator, ideal model, kernel shape
+adaptation, the observer of Delta (KLMS, DOB or ESO: `observers.py`), sliding mode law and
+force-to-voltage conversion.
 
 This is exactly what runs on the real machine (see `realtime.py` for the same law in numpy):
 it receives the measured position once per period and returns the coil voltage.

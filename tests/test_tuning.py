@@ -67,13 +67,26 @@ def test_gradient_matches_central_differences_for_every_gain():
     grad = jax.jit(jax.grad(lambda g: batch_loss(g, real, cfg, obj)))(gains)
     assert isinstance(grad, Gains)
     errors = {}
+    unused = {"omega_dob", "omega_eso"}  # the DOB's and the ESO's bandwidths: below, with their observer
     for name in Gains._fields:
+        if name in unused:
+            assert float(getattr(grad, name)) == 0.0, name
+            continue
         x0 = float(getattr(gains, name))
         fd = _fd_plateau(lambda x: float(loss(_g(gains, **{name: x}))), x0)
         ad = float(getattr(grad, name))
         assert ad != 0.0, name
         errors[name] = abs(ad - fd) / abs(ad)
+    for observer in ("dob", "eso"):  # the same loop with the DOB or the ESO in place of the KLMS
+        name = f"omega_{observer}"
+        c = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, observer=observer))
+        loss_o = jax.jit(lambda g, c=c: batch_loss(g, real, c, obj))
+        ad = float(getattr(jax.jit(jax.grad(lambda g, c=c: batch_loss(g, real, c, obj)))(gains), name))
+        fd = _fd_plateau(lambda x: float(loss_o(_g(gains, **{name: x}))), float(getattr(gains, name)))
+        assert ad != 0.0, name
+        errors[name] = abs(ad - fd) / abs(ad)
     worst = max(errors, key=errors.get)
+    print({k: f"{v:.2g}" for k, v in errors.items()})
     assert errors[worst] <= 1e-4, (worst, errors)
 
 
