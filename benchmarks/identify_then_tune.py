@@ -88,7 +88,7 @@ def main() -> None:
         with open(p(f"eval-{name}.json")) as f:
             rows[name] = json.load(f)["configurations"]["tuned"]
     print("\ngains tuned on ... evaluated on the hidden stage, 64 noise realizations, tracking RMS [nm]")
-    print(f"{'tuned on':<10}{'mean':>9}{'p95':>9}{'worst':>9}{'mean/true':>11}{'p95/true':>10}")
+    print(f"{'tuned on':<10}{'mean':>9}{'p95':>9}{'worst':>9}{'mean/oracle':>13}{'p95/oracle':>12}")
     key = "tracking_rms"
     t_mean, t_p95 = rows["oracle"][key]["mean"], rows["oracle"][key]["p95"]
     for name, r in rows.items():
