@@ -61,8 +61,18 @@ def _pngs(cell) -> int:
                and "image/png" in o.get("data", {}))
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+# identify.ipynb shares no compilation with the others: it runs from its own file
+# (tests/test_notebook_identify.py), which the parallel suite can give to another worker
+SHARED = [p for p in NOTEBOOKS if p.name != "identify.ipynb"]
+
+
+@pytest.mark.parametrize("path", SHARED, ids=lambda p: p.name)
 def test_runs_top_to_bottom_in_quick_mode(path, tmp_path, jax_cache):
+    run_quick(path, tmp_path, jax_cache)
+
+
+def run_quick(path, tmp_path, jax_cache):
+    """Execute the notebook with JAXSLIDER_QUICK=1 in a scratch folder; check its plots and files."""
     nb = nbformat.read(path, as_version=4)
     work = tmp_path / "work"
     work.mkdir()

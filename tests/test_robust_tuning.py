@@ -122,14 +122,15 @@ def test_smoothed_quantiser_makes_the_gradient_independent_of_rounding(realistic
     np.testing.assert_allclose(np.asarray(smooth.plants.noise_std) ** 2,
                                np.asarray(real.plants.noise_std) ** 2 + np.asarray(real.plants.quantum) ** 2 / 12)
     assert np.all(np.asarray(smooth.plants.quantum) == 0)
-    a, b = _grads(gains, smooth, cfg, obj, True), _grads(gains, smooth, cfg, obj, False)
-    rel = {k: abs(float(getattr(a, k)) - float(getattr(b, k))) / max(abs(float(getattr(a, k))), 1e-300)
-           for k in ("p4", "p5", "K1", "K2", "gamma2", "sigma", "G1")}
-    assert max(rel.values()) < 1e-6, rel
-    # with the true quantiser the same two computations disagree far more (the reason for the model)
-    a_q, b_q = _grads(gains, real, cfg, obj, True), _grads(gains, real, cfg, obj, False)
-    rel_q = abs(float(a_q.K1) - float(b_q.K1)) / abs(float(a_q.K1))
-    assert rel_q > 100 * rel["K1"], (rel_q, rel["K1"])
+    names = ("p4", "p5", "K1", "K2", "gamma2", "sigma", "G1")
+    gap = lambda a, b: {k: abs(float(getattr(a, k)) - float(getattr(b, k))) / abs(float(getattr(a, k))) for k in names}
+    rel = gap(_grads(gains, smooth, cfg, obj, True), _grads(gains, smooth, cfg, obj, False))
+    # with the true quantiser the same two computations disagree by whole quanta (the reason for the model)
+    rel_q = gap(_grads(gains, real, cfg, obj, True), _grads(gains, real, cfg, obj, False))
+    # measured at 242f21e (realistic W' +20 %): smoothed 1.4e-7 (K2) to 2.5e-5 (p4), quantised 0.05 to
+    # 0.37; on the former +70 % preset the smoothed gaps were below 1e-6
+    assert max(rel.values()) < 1e-4, rel
+    assert all(rel_q[k] > 1000 * rel[k] for k in names), (rel_q, rel)
 
 
 def test_smoothed_loss_gradient_matches_central_differences(realistic_short):
