@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .logs import Log
-from .plant import PLANT_SPECS, PlantParams, flux_and_magnetic_force, magnetic_shape_slope, rk4_period
+from .plant import PLANT_SPECS, PlantParams, magnetic_shape_slope, rk4_period
 from .stage import NOMINAL_FIELDS, Stage
 
 # Fields a log can inform. Not fitted: geometry (l_y enters only with w_scale), the shape of the

@@ -15,7 +15,7 @@ from jaxslider.identify import IdentifyConfig, _coords, _make_jacobian, applied_
 from jaxslider.logs import read_log
 from jaxslider.plant import rk4_period
 from jaxslider.presets import get_preset
-from jaxslider.stage import read_stage_file, stage_of
+from jaxslider.stage import read_stage_file
 
 from test_bad_input import refused
 

@@ -2,13 +2,12 @@
 the simulation's own signals in the log, and every corruption refused by name."""
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pytest
 
 from jaxslider import cli
-from jaxslider.logs import COLUMNS, Log, LogFileError, check_log, read_log, write_log
+from jaxslider.logs import Log, LogFileError, check_log, read_log, write_log
 
 from test_bad_input import refused
 
