@@ -12,7 +12,7 @@ import os
 import re
 import sys
 
-VERBS = ("simulate", "gains", "stage", "identify", "excite", "compare", "validate", "export", "tune", "robustness", "bench")
+VERBS = ("simulate", "gains", "stage", "identify", "excite", "compare", "validate", "export", "tune", "robustness", "study", "bench")
 EXIT_INTERNAL = 70  # EX_SOFTWARE
 
 # '-1e-4', '-.5', '-3', '-inf', '-nan' are values, not options (argparse's own matcher misses the

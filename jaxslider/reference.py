@@ -41,6 +41,9 @@ class Reference:
     def __post_init__(self):
         if self.kind not in ("paper", "sine", "scurve"):
             raise ValueError(f"reference kind '{self.kind}' is unknown (allowed: paper, sine, scurve)")
+        for name in ("amplitude", "freq", "offset", "distance", "move_time", "start"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"reference {name} = {getattr(self, name)} must be finite")
         if self.kind == "scurve" and not self.move_time > 0:
             raise ValueError(f"reference move_time = {self.move_time} must be > 0 [s]")
         if self.kind in ("paper", "sine") and not self.freq >= 0:

@@ -34,6 +34,9 @@ def test_simulate_writes_npz_and_plot(tmp_path, capsys):
     ("gamma1=1.5", r"\bgamma1\b"),  # outside (0, 1]
     ("plant.m=-1", r"\bplant[. ]m\b"),  # outside (0, inf)
     ("m=1", r"\bm\b.*plant\.m.*controller\.m|\bm\b.*controller\.m.*plant\.m"),  # ambiguous
+    ("reference.kind=zigzag", r"reference kind 'zigzag' is unknown"),
+    ("reference.freq=-1", r"freq"),
+    ("reference.amplitude=nan", r"reference amplitude = nan must be finite"),
 ])
 def test_bad_set_is_refused(tmp_path, capsys, setting, pattern):
     out = tmp_path / "never.npz"
@@ -46,6 +49,15 @@ def test_bad_set_is_refused(tmp_path, capsys, setting, pattern):
     assert "Traceback" not in captured.out + captured.err
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []  # no temporary left behind either
+
+
+def test_reference_is_set_from_the_command_line(tmp_path, capsys):
+    out = tmp_path / "run.npz"
+    rc = main(["simulate", "--preset", "paper", "--duration", "0.05", "--out", str(out), "--set", "reference.kind=sine",
+               "--set", "reference.amplitude=5e-4", "--set", "reference.freq=3", "--set", "reference.offset=1e-4"])
+    assert rc == 0, capsys.readouterr().err
+    data = np.load(out)
+    np.testing.assert_allclose(data["r"], 1e-4 + 5e-4 * np.sin(2 * np.pi * 3 * data["t"]), rtol=0, atol=1e-16)
 
 
 def test_bad_out_suffix_is_refused(tmp_path, capsys):

@@ -24,12 +24,13 @@ NOTEBOOKS = sorted(NB_DIR.glob("*.ipynb"))
 PLOTS = {
     "autotune.ipynb": ("figure5", "loss-history", "before-after"),
     "identify.ipynb": ("compare-overlay", "evaluation"),
-    "robustness.ipynb": ("robustness-cdf", "robustness-envelope", "robustness-sensitivity"),
+    "robustness.ipynb": ("robustness-cdf", "robustness-envelope", "robustness-sensitivity", "study-figure"),
 }
 WRITES = {
     "autotune.ipynb": ("realistic-tuned.gains.json", "c/jaxslider_ctrl.h", "c/jaxslider_ctrl.c"),
     "identify.ipynb": ("run.npz", "fitted.json", "fitted-spec.json", "tuned-fitted.json", "eval-fitted.json"),
-    "robustness.ipynb": ("realistic-tuned.gains.json", "robustness-report.json"),
+    "robustness.ipynb": ("realistic-tuned.gains.json", "robustness-report.json", "study.json", "study-gains/smc.json",
+                         "study-gains/pid.json"),
 }
 CELL_TIMEOUT = 600  # [s]
 

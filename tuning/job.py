@@ -39,7 +39,10 @@ EXIT_INFEASIBLE = 3
 
 def default_frozen(config) -> tuple[str, ...]:
     """Gains not tuned by default: Delta_bar (a bound of Assumption 3, it only enters as K2 + Delta_bar,
-    so K2 covers it), and gains the configuration does not use (zero gradient)."""
+    so K2 covers it), and gains the configuration does not use (zero gradient). The PID baseline
+    keeps its differentiator's omega_f (as PID_TUNED_GAINS were tuned)."""
+    if config.law == "pid":
+        return ("omega_f",)
     frozen = ["Delta_bar"]
     if config.controller.differentiator != "filtered":
         frozen.append("omega_f")
@@ -52,6 +55,9 @@ def default_frozen(config) -> tuple[str, ...]:
         frozen.append("omega_eso")
     if c.observer != "klms":  # the KLMS observer's gains and kernel do not act with the DOB or the ESO
         frozen += ["G1", "G2", "p_y", "p_eps", "sigma", "gamma0"]
+    if not c.compensation:  # Delta_hat is not used: neither K* nor any observer gain acts
+        frozen += [n for n in ("K_star", "G1", "G2", "p_y", "p_eps", "sigma", "gamma0", "eta_gamma", "omega_dob",
+                               "omega_eso") if n not in frozen]
     if c.ideal_model == "exact" and c.ideal_init == "reference":
         frozen += ["p1", "p2", "p3"]  # the exact ideal model started on r is y* = r: its poles do not act
     return tuple(frozen)
@@ -64,12 +70,16 @@ GAMMA_MIN_TUNING = 1.0
 
 def default_bounds(config) -> dict:
     """Bounds the controller itself imposes: gamma0 within the shape adaptation's clip, and >= 1."""
+    if config.law == "pid":
+        return {}
     sh = config.controller.shape
     return {"gamma0": (max(float(sh.gamma_min), GAMMA_MIN_TUNING), float(sh.gamma_max))}
 
 
 def check_kernel_shape(config, gains0, bounds: dict, freeze) -> None:
     """ValueError (one line) unless every gamma the tuned loop can take is >= GAMMA_MIN_TUNING."""
+    if config.law == "pid":
+        return
     low = GAMMA_MIN_TUNING
     sh = config.controller.shape
     if sh.adapt_gamma and sh.gamma_min < low:
@@ -109,8 +119,7 @@ class TuneReport(NamedTuple):
         all or nothing (jaxslider.atomic.atomic_write_many)."""
         import json
         from jaxslider.atomic import atomic_write_many
-        from jaxslider.gainsfile import gains_file_text
-        text = gains_file_text(self.gains, self.config.controller, self.config.reference, self.provenance)
+        text = gains_text(self.gains, self.config, self.provenance)
         items = [(out, lambda f: f.write(text), False)]
         if plot:
             items.append((plot, lambda f: self.plot(f), True))
@@ -118,6 +127,16 @@ class TuneReport(NamedTuple):
             body = json.dumps(self.report, indent=1, allow_nan=False, default=float)
             items.append((report, lambda f: f.write(body), False))
         atomic_write_many(items)
+
+
+def gains_text(gains, config, provenance: dict) -> str:
+    """The file the tuned gains are written to: a gains file (jaxslider.gains/1) for the SMC, the
+    PID baseline's gains JSON (baseline.read_pid_gains) for law 'pid'."""
+    if config.law == "pid":
+        import json
+        return json.dumps({k: float(v) for k, v in gains._asdict().items()}, indent=1) + "\n"
+    from jaxslider.gainsfile import gains_file_text
+    return gains_file_text(gains, config.controller, config.reference, provenance)
 
 
 def setup(preset: str = "realistic", gains: str | None = None, overrides=(), seed: int = 0, duration=None, dt=None,
@@ -189,7 +208,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         spec = uncertainty.parse_spec(spec)
     elif spec is None:
         spec = default_spec_for(_namespace(preset, stage))
-    check_freeze(freeze)
+    check_freeze(freeze, type(gains0)._fields)
     freeze = default_frozen(cfg) if freeze is None else tuple(freeze)
     bnds = {**default_bounds(cfg), **(bounds or {})}
     check_kernel_shape(cfg, gains0, bnds, freeze)
@@ -212,7 +231,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     if risk.kind == "cvar" and (1 - risk.alpha) * n_train < 1.5:
         say(f"note: risk {risk} over {n_train} training realizations averages {risk.tail(n_train):.2g} of them "
             f"(as 'worst'); use at least {math.ceil(1.5 / (1 - risk.alpha))} realizations for a tail mean")
-    free = [n for n in Gains._fields if n not in freeze]
+    free = [n for n in type(gains0)._fields if n not in freeze]
     say(f"{where}: tuning {len(free)} gains (frozen: {', '.join(freeze) or 'none'}) on {n_train} training "
         f"realizations of the {'given' if spec is not default_spec_for(_namespace(preset, stage)) else 'default'} uncertainty "
         f"spec (seed {o['seed']}), risk {risk}" + (f", requirements {', '.join(map(str, reqs))} at quantile "
@@ -221,7 +240,9 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         f"validation realizations over {cfg.duration:g} s; Adam lr {o['lr']:g} (cosine decay), {o['restarts']} "
         f"restart(s), {n_dev} device(s)")
     t0 = time.perf_counter()
-    res = autotune(gains0, plant, stages[0][0], objective=obj, train=train, val=val, seed=o["seed"], stages=stages,
+    from jaxslider.baseline import PID_SPECS
+    from jaxslider.gains import GAIN_SPECS
+    res = autotune(gains0, plant, stages[0][0], specs=PID_SPECS if cfg.law == "pid" else GAIN_SPECS, objective=obj, train=train, val=val, seed=o["seed"], stages=stages,
                    val_config=cfg, learning_rate=o["lr"], freeze=freeze, bounds=bnds, patience=o["patience"],
                    checkpoint_dir=checkpoint_dir, resume=resume, rollout_checkpoint=o["block"], progress=progress,
                    risk=risk, requirements=reqs, quantile=o["require_quantile"], restarts=o["restarts"],
@@ -331,11 +352,14 @@ def format_report(rep: TuneReport) -> str:
     return "\n".join(lines)
 
 
-def check_freeze(freeze) -> None:
-    from jaxslider.gains import Gains
+def check_freeze(freeze, fields=None) -> None:
+    """ValueError naming the first name of freeze that is not a gain of `fields` (default: the SMC's)."""
+    if fields is None:
+        from jaxslider.gains import Gains
+        fields = Gains._fields
     for n in freeze or ():
-        if n not in Gains._fields:
-            raise ValueError(f"--freeze: unknown gain '{n}' (known: {', '.join(Gains._fields)})")
+        if n not in fields:
+            raise ValueError(f"--freeze: unknown gain '{n}' (known: {', '.join(fields)})")
 
 
 def _floats(gains) -> dict:

@@ -15,6 +15,7 @@ from ..kernel import ShapeConfig
 from ..plant import PLANT_SPECS, PlantParams
 from ..presets import PRESETS, Preset, get_preset
 from ..loop import SimConfig
+from ..reference import Reference
 
 
 def add_setup_args(p: argparse.ArgumentParser, default_preset: str = "paper") -> None:
@@ -28,7 +29,7 @@ def add_setup_args(p: argparse.ArgumentParser, default_preset: str = "paper") ->
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                    help="override a gain (K1=0), a plant parameter (plant.m=0.08), a controller setting "
                         "(controller.differentiator=filtered, shape.adapt_gamma=true) or a run setting "
-                        "(sim.n_substeps=8); repeatable")
+                        "(sim.n_substeps=8, reference.kind=sine); repeatable")
     p.add_argument("--magnetics", choices=("calibrated", "literal"),
                    help="scale of W' (Eq. 9): 'calibrated' stiffness k at y = 0 (the presets) or 'literal' Table 1 (PAPER-NOTES 2)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated time [s]")
@@ -125,6 +126,7 @@ def _field_types(cls) -> dict:
 _CONTROLLER_TYPES = _field_types(ControllerConfig)
 _SHAPE_TYPES = {k: type(v) for k, v in ShapeConfig()._asdict().items()}
 _SIM_TYPES = {k: t for k, t in _field_types(SimConfig).items() if k not in ("controller", "reference")}
+_REFERENCE_TYPES = _field_types(Reference)
 
 
 def _resolve(name: str) -> tuple[str, str]:
@@ -132,7 +134,7 @@ def _resolve(name: str) -> tuple[str, str]:
     if "." in name:
         ns, field = name.split(".", 1)
         known = {"gains": Gains._fields, "plant": PlantParams._fields, "controller": tuple(_CONTROLLER_TYPES),
-                 "shape": tuple(_SHAPE_TYPES), "sim": tuple(_SIM_TYPES)}
+                 "shape": tuple(_SHAPE_TYPES), "sim": tuple(_SIM_TYPES), "reference": tuple(_REFERENCE_TYPES)}
         if ns not in known:
             raise ValueError(f"--set {name}: unknown namespace '{ns}' (allowed: {', '.join(known)})")
         if field not in known[ns] or (ns == "controller" and field == "shape"):
@@ -153,7 +155,7 @@ def apply_overrides(preset: Preset, overrides: list[str]) -> Preset:
     """Apply NAME=VALUE strings to a preset; ValueError names the first bad one."""
     gains, plant, cfg = preset
     ctrl, shape = cfg.controller, cfg.controller.shape
-    ctrl_changes, shape_changes, sim_changes = {}, {}, {}
+    ctrl_changes, shape_changes, sim_changes, ref_changes = {}, {}, {}, {}
     for item in overrides:
         if "=" not in item:
             raise ValueError(f"--set '{item}': expected NAME=VALUE")
@@ -168,11 +170,14 @@ def apply_overrides(preset: Preset, overrides: list[str]) -> Preset:
             ctrl_changes[field] = _parse_value(name, raw, _CONTROLLER_TYPES[field])
         elif ns == "shape":
             shape_changes[field] = _parse_value(name, raw, _SHAPE_TYPES[field])
+        elif ns == "reference":
+            ref_changes[field] = _parse_value(name, raw, _REFERENCE_TYPES[field])
         else:
             sim_changes[field] = _parse_value(name, raw, _SIM_TYPES[field])
     try:  # ControllerConfig and SimConfig check their settings (the same check as a gains file's)
         ctrl = dataclasses.replace(ctrl, shape=shape._replace(**shape_changes), **ctrl_changes)
-        cfg = dataclasses.replace(cfg, controller=ctrl, **sim_changes)
+        ref = dataclasses.replace(cfg.reference, **ref_changes)
+        cfg = dataclasses.replace(cfg, controller=ctrl, reference=ref, **sim_changes)
     except ValueError as exc:
         raise ValueError(f"--set: {exc}") from None
     return Preset(gains, plant, cfg)

@@ -1,0 +1,93 @@
+"""`jaxslider study` (issue 16 item 3): every structure tuned the same way, evaluated on the same
+held-out realizations; the evaluation is `jaxslider robustness` on the written gains bit for bit,
+and the study is deterministic for a seed. Tiny budgets: what is checked is the orchestration
+(the tuner and the study have their own tests)."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from jaxslider import cli
+from jaxslider.study import STRUCTURES, parse_structures, study
+from test_bad_input import refused
+
+SMALL = dict(budget=None, iterations=2, horizon=0.02, settle=0.005, duration=0.04, realizations=2,
+             test_realizations=4, progress=False, log=None)
+
+
+@pytest.fixture(scope="module")
+def two(tmp_path_factory):
+    res = study("realistic", structures="smc-nocomp,pid", **SMALL)
+    d = tmp_path_factory.mktemp("study")
+    written = res.save(str(d / "s.json"), plot=str(d / "s.png"), gains_dir=str(d / "g"))
+    assert written == [str(d / p) for p in ("s.json", "s.png", "g/smc-nocomp.json", "g/pid.json")]
+    return res, d
+
+
+def test_report_table_and_files(two):
+    res, d = two
+    r = json.loads((d / "s.json").read_text())
+    assert r["format"] == "jaxslider.study/1" and list(r["structures"]) == ["smc-nocomp", "pid"]
+    assert r["evaluation"]["format"] == "jaxslider.robustness/1" and r["evaluation"]["count"] == 4
+    for name, s in r["structures"].items():
+        assert s["tuning"]["iterations"] == 2 and s["tuning"]["stopped"] == "iterations"
+        assert s["gains"]["tuned"] != s["gains"]["start"], name  # the tuner moved them
+    nocomp = r["structures"]["smc-nocomp"]
+    assert "K_star" not in nocomp["free"] and "G1" not in nocomp["free"]  # Delta_hat unused: its gains frozen
+    assert r["structures"]["pid"]["free"] == ["kp", "ki", "kd"]
+    assert (d / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((d / "g/pid.json").read_text()).keys() == {"kp", "ki", "kd", "omega_f"}
+    for name in ("smc-nocomp", "pid"):
+        assert any(line.startswith(name) for line in res.text.splitlines())
+
+
+def test_evaluation_is_robustness_bit_for_bit(two, capsys):
+    _, d = two
+    rc = cli.main(["robustness", "--preset", "realistic", "--duration", "0.04", "--realizations", "4",
+                   "--gains", str(d / "g/smc-nocomp.json"), "--pid-gains", str(d / "g/pid.json"),
+                   "--compare", "tuned,pid", "--out", str(d / "r.json"), "--no-progress"])
+    capsys.readouterr()
+    assert rc == 0
+    rob = json.loads((d / "r.json").read_text())["configurations"]
+    ev = json.loads((d / "s.json").read_text())["evaluation"]["configurations"]
+    strip = lambda c: {k: v for k, v in c.items() if k not in ("label", "timings")}
+    for mine, theirs in (("smc-nocomp", "tuned"), ("pid", "pid")):
+        assert strip(ev[mine]) == strip(rob[theirs]), mine
+
+
+def test_deterministic_for_a_seed_and_independent_of_the_others(two):
+    res, _ = two
+    again = study("realistic", structures=["pid"], **SMALL)
+    assert again.report["structures"]["pid"]["gains"] == res.report["structures"]["pid"]["gains"]
+    a, b = again.report["evaluation"]["configurations"]["pid"], res.report["evaluation"]["configurations"]["pid"]
+    assert a["tracking_rms"] == b["tracking_rms"] and a["max_abs_voltage"] == b["max_abs_voltage"]
+
+
+def test_structure_names_are_checked():
+    assert parse_structures(" smc , pid ") == ["smc", "pid"]
+    for bad, frag in (("", "empty"), ("smc,foo", "unknown structure 'foo'"), ("pid,pid", "'pid' is listed twice")):
+        with pytest.raises(ValueError, match=frag):
+            parse_structures(bad)
+    with pytest.raises(ValueError, match="unknown option 'lr_decay'"):
+        study(structures="pid", lr_decay=1)
+    # each structure is a valid change of the preset (the configuration checks run on each)
+    from jaxslider.presets import get_preset
+    g, _, c = get_preset("disturbed")
+    for name, s in STRUCTURES.items():
+        g0, c0 = s.make(g, c)
+        assert c0.law == ("pid" if name == "pid" else "smc")
+
+
+@pytest.mark.parametrize("argv, frag", [
+    (["--gains", "x.json"], "--gains: a study tunes each structure from its own start"),
+    (["--structures", "smc,fancy"], "unknown structure 'fancy'"),
+    (["--budget", "-1"], "--budget = -1.0 must be finite and >= 0"),
+    (["--budget", "nan"], "--budget = nan must be finite"),
+    (["--train-realizations", "0"], "--train-realizations = 0 must be an integer >= 1"),
+    (["--realizations", "0"], "--realizations = 0 must be an integer >= 1"),
+    (["--risk", "cvar:1.5"], "cvar:ALPHA"),
+    (["--set", "reference.kind=zigzag"], "reference kind 'zigzag' is unknown"),
+])
+def test_bad_input_is_refused_before_tuning(tmp_path, capsys, argv, frag):
+    refused(capsys, ["study", *argv, "--out", tmp_path / "s.json", "--gains-dir", tmp_path / "g"], frag, folder=tmp_path)
