@@ -193,7 +193,6 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
 
     import jax
     from jaxslider import uncertainty
-    from jaxslider.gains import Gains
     from .autotune import autotune
     from .objective import Objective
     from .realizations import TRAIN, VALIDATION, realization_set
