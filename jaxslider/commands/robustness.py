@@ -335,11 +335,12 @@ def _fmt(v, scale=1.0):
 
 
 def _table(report) -> str:
-    lines = [f"{'configuration':<11}{'RMS mean':>10}{'p50':>9}{'p95':>9}{'p99':>9}{'worst':>9}"
+    w = max([14, *(len(n) + 1 for n in report["configurations"])])
+    lines = [f"{'configuration':<{w}}{'RMS mean':>10}{'p50':>9}{'p95':>9}{'p99':>9}{'worst':>9}"
              f"{'max|e| p99':>11}{'max|u| p99':>11}{'sat':>7}{'div':>7}   (nm, V, fractions)"]
     for name, c in report["configurations"].items():
         r, e, u = c["tracking_rms"], c["max_abs_error"], c["max_abs_voltage"]
-        lines.append(f"{name:<11}{_fmt(r['mean'], 1e9):>10}{_fmt(r['p50'], 1e9):>9}{_fmt(r['p95'], 1e9):>9}"
+        lines.append(f"{name:<{w}}{_fmt(r['mean'], 1e9):>10}{_fmt(r['p50'], 1e9):>9}{_fmt(r['p95'], 1e9):>9}"
                      f"{_fmt(r['p99'], 1e9):>9}{_fmt(r['max'], 1e9):>9}{_fmt(e['p99'], 1e9):>11}{_fmt(u['p99']):>11}"
                      f"{c['saturated_fraction']:>7.3f}{c['diverged_fraction']:>7.3f}")
     return "\n".join(lines)
