@@ -67,6 +67,9 @@ STRUCTURES = {
     "pid": Structure("PID with acceleration feedforward (baseline.py), from its pole-placement rule", _pid),
 }
 DEFAULT_STRUCTURES = "smc,smc-nocomp,smc-filtered,smc-adaptive,smc-dob,smc-eso,pid"
+# what a warm start takes from the tuned smc-nocomp: the loop's gains (ideal model, surface, reaching
+# law); the observer's gains and K* stay the structure's own start (Table 1), as does omega_f
+LOOP_GAINS = ("p1", "p2", "p3", "p4", "p5", "K1", "K2", "gamma1", "gamma2", "Delta_bar")
 DEFAULT_BUDGET = 60.0  # [s] of tuning per structure
 DEFAULT_REALIZATIONS = 256  # held out, as `jaxslider robustness`
 # the tuner's options a study passes on (the same for every structure); the others keep tune's defaults
@@ -101,7 +104,8 @@ class StudyReport(NamedTuple):
         r = self.report
         lines = [f"study on {r['stage_file'] or r['preset']}: {len(r['structures'])} structures tuned ({r['budget']}), "
                  f"held out: {r['evaluation']['count']} realizations (robustness --seed {r['test_seed']}), "
-                 f"{r['evaluation']['duration_s']:g} s", _table(r["evaluation"]), "",
+                 f"{r['evaluation']['duration_s']:g} s" + ("; the SMC structures started from the tuned smc-nocomp loop"
+                                                           if r["warm_start"] else ""), _table(r["evaluation"]), "",
                  f"{'structure':<20}{'tuned':>6}{'iter.':>7}{'stopped':>12}{'seconds':>9}{'best val. risk':>16}"]
         for name, s in r["structures"].items():
             t = s["tuning"]
@@ -138,7 +142,7 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
           budget: float | None = DEFAULT_BUDGET, test_realizations: int = DEFAULT_REALIZATIONS,
           seed: int = 0, test_seed: int | None = None, spec=None, sampling: str | None = None, overrides=(),
           duration: float | None = None, dt: float | None = None, magnetics: str | None = None,
-          y0: float | None = None, devices="auto", chunk: int = 32,
+          y0: float | None = None, warm_start: bool = False, devices="auto", chunk: int = 32,
           progress: bool = True, log=print, **tune_options) -> StudyReport:
     """Tune every structure the same way, evaluate all on the same held-out realizations.
 
@@ -146,6 +150,9 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
       preset: a preset name, or stage: a stage file (jaxslider.stage/1), as `jaxslider tune`;
         overrides: NAME=VALUE strings (`--set`) applied before each structure's change.
       structures: 'a,b,...' or a list of `STRUCTURES` names.
+      warm_start: smc-nocomp is tuned first (added if not listed) and every other SMC structure starts
+        from its tuned loop gains (`LOOP_GAINS`) with its own observer gains: the observer is added to
+        the best uncompensated loop. Each structure still has its own budget.
       budget: wall time of each structure's tuning [s] (compilation included; None: no limit);
         tune_options: the tuner's `TUNE_OPTIONS` (realizations: training and validation count,
         iterations, horizon [s], risk 'mean' | 'cvar:ALPHA' | 'worst', lr, restarts, ...), the same for
@@ -159,6 +166,8 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
     Returns a `StudyReport`. Raises ValueError naming the first bad argument.
     """
     names = parse_structures(structures)
+    if warm_start:
+        names = ["smc-nocomp"] + [n for n in names if n != "smc-nocomp"]
     unknown = sorted(set(tune_options) - set(TUNE_OPTIONS))
     if unknown:
         raise ValueError(f"study: unknown option '{unknown[0]}' (known: {', '.join(TUNE_OPTIONS)})")
@@ -196,6 +205,8 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
     tuned, configs, entries, provenance = {}, {}, {}, {}
     for name in names:
         g0, c = starts[name]
+        if warm_start and name != "smc-nocomp" and c.law == "smc":
+            g0 = g0._replace(**{k: getattr(tuned["smc-nocomp"], k) for k in LOOP_GAINS})
         say(f"[{name}] {STRUCTURES[name].description}")
         rep = tune(preset, stage=stage, spec=spec, sampling=sampling, setup_done=(g0, plant, c), progress=progress,
                    log=say, test_realizations=0, devices=devices, seed=seed, budget=budget,
@@ -215,7 +226,7 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
     report = dict(format="jaxslider.study/1", preset=None if stage else preset, stage_file=stage,
                   overrides=list(overrides), seed=seed, test_seed=test_seed,
                   budget=f"{budget:g} s each" if budget else f"{o['iterations']} iterations each",
-                  budget_s=budget, tune_options={k: o[k] for k in TUNE_OPTIONS}, devices=n_dev,
+                  budget_s=budget, warm_start=warm_start, tune_options={k: o[k] for k in TUNE_OPTIONS}, devices=n_dev,
                   structures=entries, evaluation=evaluation)
     return StudyReport(tuned, configs, _finite_or_none(report), provenance)
 

@@ -219,3 +219,14 @@ def test_python_function_is_the_verb(tmp_path):
         robustness_study(realisations=3)
     with pytest.raises(ValueError, match="--realizations"):
         robustness_study(realizations=0)
+
+
+def test_dob_and_eso_configurations_change_only_the_observer():
+    from jaxslider.commands.robustness import _configurations
+    pre = get_preset("disturbed")
+    confs = _configurations(None, pre, ["paper", "dob", "eso"])
+    assert [c.config.controller.observer for c in confs] == ["klms", "dob", "eso"]
+    assert all(c.gains is pre.gains for c in confs)
+    for c in confs[1:]:
+        assert c.config == dataclasses.replace(pre.config, controller=dataclasses.replace(
+            pre.config.controller, observer=c.name))

@@ -18,6 +18,8 @@ CONFIGURATIONS = {
     "nocomp": "paper without compensation (K* Delta_hat off)",
     "gaussian": "paper with a Gaussian kernel: gamma0 = 2, no shape adaptation",
     "adaptive": "paper with the generalized Gaussian kernel: sigma and gamma adapted (Section 5.3)",
+    "dob": "paper with a disturbance observer for Delta_hat instead of KLMS (omega_dob of the gains)",
+    "eso": "paper with an extended state observer for Delta_hat instead of KLMS (omega_eso of the gains)",
     "pid": "PID with acceleration feedforward (baseline.py), tuned like the SMC (PID_TUNED_GAINS or --pid-gains)",
     "pid_rule": "the same PID with PID_DEFAULT_GAINS (poles at the SMC's error-dynamics poles)",
 }
@@ -114,6 +116,9 @@ def _configurations(args, preset, names):
         elif name == "adaptive":
             c = dataclasses.replace(ctrl, shape=shape._replace(adapt_sigma=True, adapt_gamma=True))
             out.append(Configuration(name, CONFIGURATIONS[name], gains, dataclasses.replace(cfg, controller=c)))
+        elif name in ("dob", "eso"):
+            out.append(Configuration(name, CONFIGURATIONS[name], gains,
+                                     dataclasses.replace(cfg, controller=dataclasses.replace(ctrl, observer=name))))
         elif name == "pid":
             pg = read_pid_gains(args.pid_gains) if args.pid_gains else validate_pid_gains(PID_TUNED_GAINS)
             label = CONFIGURATIONS[name] + (f" ({args.pid_gains})" if args.pid_gains else "")

@@ -3,6 +3,7 @@
     jaxslider study --preset disturbed --out study.json --plot study.png --gains-dir tuned/
     jaxslider study --stage my-stage.json --structures smc,smc-nocomp,pid --budget 120 --out study.json
     jaxslider study --risk cvar:0.9 --budget 0 --iterations 150 --out study.json   # no wall-clock limit: deterministic
+    jaxslider study --preset disturbed --warm-start --out study.json   # observers added to the tuned smc-nocomp loop
 
 Each structure is tuned as `jaxslider tune` tunes (same spec, risk, seeds, realizations and budget),
 then all are evaluated by the robustness study on the held-out sample of --test-seed: `jaxslider
@@ -36,6 +37,9 @@ def register(sub):
     p.add_argument("--risk", default=d["risk"], metavar="mean|cvar:ALPHA|worst", help="risk minimised (default %(default)s)")
     p.add_argument("--horizon", type=float, default=d["horizon"], metavar="S", help="tuning rollout horizon [s] (default %(default)s)")
     p.add_argument("--restarts", type=int, default=d["restarts"], metavar="N", help="starting points per structure (default %(default)s)")
+    p.add_argument("--warm-start", action="store_true",
+                   help="tune smc-nocomp first and start every other SMC structure from its tuned loop gains "
+                        "(the observer added to the best uncompensated loop)")
     p.add_argument("--spec", metavar="FILE", help="uncertainty spec (JSON, or TOML if .toml); default: the preset's")
     p.add_argument("--sampling", choices=("random", "lhs", "sobol"), help="sampling method (default: the spec's)")
     p.add_argument("--devices", default="auto", metavar="N", help="devices to shard realizations over (default %(default)s)")
@@ -62,7 +66,8 @@ def run(args) -> int:
                 test_realizations=args.realizations, seed=args.seed, test_seed=args.test_seed, spec=args.spec,
                 sampling=args.sampling, overrides=args.overrides, duration=args.duration, dt=args.dt,
                 devices=args.devices, progress=not args.no_progress, realizations=args.train_realizations,
-                iterations=args.iterations, risk=args.risk, horizon=args.horizon, restarts=args.restarts, magnetics=args.magnetics, y0=args.y0)
+                iterations=args.iterations, risk=args.risk, horizon=args.horizon, restarts=args.restarts, magnetics=args.magnetics, y0=args.y0,
+                warm_start=args.warm_start)
     written = res.save(args.out, plot=args.plot, gains_dir=args.gains_dir)
     print(res.text)
     print("wrote " + ", ".join(written))
