@@ -172,7 +172,7 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
     if unknown:
         raise ValueError(f"study: unknown option '{unknown[0]}' (known: {', '.join(TUNE_OPTIONS)})")
     from tuning import parallel
-    from tuning.job import DEFAULTS, check_options, tune
+    from tuning.job import DEFAULTS, _floats, _namespace, check_options, tune
     from tuning.risk import parse_risk
     n_train = tune_options.get("realizations", DEFAULTS["realizations"])
     if isinstance(n_train, bool) or not isinstance(n_train, int) or n_train < 1:
@@ -185,11 +185,9 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
             raise ValueError(f"{name} = {v!r} must be an integer >= {low}")
     parallel.request_cpu_devices(devices)
     from . import robustness, uncertainty
-    from .commands.common import default_spec_for
+    from .commands.common import default_spec_for, setup_from_args
     from .commands.robustness import _finite_or_none
-    from tuning.job import _namespace
     test_seed = seed if test_seed is None else test_seed
-    from .commands.common import setup_from_args
     ns = _namespace(preset, stage, None, overrides, seed, duration, dt)
     ns.magnetics, ns.y0 = magnetics, y0
     gains, plant, cfg = setup_from_args(ns)
@@ -229,7 +227,3 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
                   budget_s=budget, warm_start=warm_start, tune_options={k: o[k] for k in TUNE_OPTIONS}, devices=n_dev,
                   structures=entries, evaluation=evaluation)
     return StudyReport(tuned, configs, _finite_or_none(report), provenance)
-
-
-def _floats(gains) -> dict:
-    return {k: float(v) for k, v in gains._asdict().items()}
