@@ -10,8 +10,8 @@ realizations by the robustness study.
 
 The study only orchestrates: tuning is `tuning.job.tune` (as `jaxslider tune`), the evaluation is
 `robustness.run_study` (as `jaxslider robustness`), so ``jaxslider robustness --seed TEST_SEED
---realizations N --gains tuned/smc.json --compare tuned`` gives the study's numbers for `smc` bit
-for bit (``--pid-gains tuned/pid.json --compare pid`` for the PID).
+--realizations N --gains tuned/smc.json --compare tuned`` with the study's --preset/--stage and
+--set gives its numbers for `smc` bit for bit (``--pid-gains tuned/pid.json --compare pid`` for the PID).
 
 A wall-clock `budget` is what makes structures with cheap and costly iterations comparable, but
 where it stops depends on the machine's speed and load; with `budget=None` every structure runs

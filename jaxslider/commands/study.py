@@ -7,7 +7,8 @@
 
 Each structure is tuned as `jaxslider tune` tunes (same spec, risk, seeds, realizations and budget),
 then all are evaluated by the robustness study on the held-out sample of --test-seed: `jaxslider
-robustness --seed TEST_SEED --gains tuned/smc.json --compare tuned` prints the same numbers.
+robustness --seed TEST_SEED --gains tuned/smc.json --compare tuned` with the same --preset/--stage
+and --set prints the same numbers.
 """
 from __future__ import annotations
 
