@@ -29,8 +29,7 @@ PLOTS = {
 WRITES = {
     "autotune.ipynb": ("realistic-tuned.gains.json", "c/jaxslider_ctrl.h", "c/jaxslider_ctrl.c"),
     "identify.ipynb": ("run.npz", "fitted.json", "fitted-spec.json", "tuned-fitted.json", "eval-fitted.json"),
-    "robustness.ipynb": ("realistic-tuned.gains.json", "robustness-report.json", "study.json", "study-gains/smc.json",
-                         "study-gains/pid.json"),
+    "robustness.ipynb": ("realistic-tuned.gains.json", "robustness-report.json", "study.json", "study-gains/pid.json"),
 }
 CELL_TIMEOUT = 600  # [s]
 
