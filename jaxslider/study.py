@@ -172,7 +172,7 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
     if unknown:
         raise ValueError(f"study: unknown option '{unknown[0]}' (known: {', '.join(TUNE_OPTIONS)})")
     from tuning import parallel
-    from tuning.job import DEFAULTS, _floats, _namespace, check_options, tune
+    from tuning.job import DEFAULTS, _floats, _namespace, check_options, resolve_spec, tune
     from tuning.risk import parse_risk
     n_train = tune_options.get("realizations", DEFAULTS["realizations"])
     if isinstance(n_train, bool) or not isinstance(n_train, int) or n_train < 1:
@@ -184,19 +184,14 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
         if isinstance(v, bool) or not isinstance(v, int) or v < low:
             raise ValueError(f"{name} = {v!r} must be an integer >= {low}")
     parallel.request_cpu_devices(devices)
-    from . import robustness, uncertainty
-    from .commands.common import default_spec_for, setup_from_args
+    from . import robustness
+    from .commands.common import setup_from_args
     from .commands.robustness import _finite_or_none
     test_seed = seed if test_seed is None else test_seed
     ns = _namespace(preset, stage, None, overrides, seed, duration, dt)
     ns.magnetics, ns.y0 = magnetics, y0
     gains, plant, cfg = setup_from_args(ns)
-    if isinstance(spec, str):
-        spec = uncertainty.load_spec(spec)
-    elif isinstance(spec, dict):
-        spec = uncertainty.parse_spec(spec)
-    elif spec is None:
-        spec = default_spec_for(_namespace(preset, stage))
+    spec = resolve_spec(spec, preset, stage)
     starts = {n: STRUCTURES[n].make(gains, cfg) for n in names}  # every structure's settings checked first
     n_dev = parallel.n_devices(devices)
     say = log or (lambda *_: None)

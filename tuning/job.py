@@ -147,6 +147,17 @@ def setup(preset: str = "realistic", gains: str | None = None, overrides=(), see
     return setup_from_args(_namespace(preset, stage, gains, overrides, seed, duration, dt))
 
 
+def resolve_spec(spec, preset: str, stage: str | None):
+    """An UncertaintySpec from a spec, a dict or a file path; None: the preset's (or a stage's) default."""
+    from jaxslider import uncertainty
+    from jaxslider.commands.common import default_spec_for
+    if isinstance(spec, str):
+        return uncertainty.load_spec(spec)
+    if isinstance(spec, dict):
+        return uncertainty.parse_spec(spec)
+    return default_spec_for(_namespace(preset, stage)) if spec is None else spec
+
+
 def _namespace(preset, stage, gains=None, overrides=(), seed=0, duration=None, dt=None):
     return argparse.Namespace(preset=preset, stage=stage, gains=gains, overrides=list(overrides), magnetics=None,
                               duration=duration, dt=dt, y0=None, seed=seed)
@@ -192,7 +203,6 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     say = log or (lambda *_: None)
 
     import jax
-    from jaxslider import uncertainty
     from .autotune import autotune
     from .objective import Objective
     from .realizations import TRAIN, VALIDATION, realization_set
@@ -201,12 +211,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                           else setup(preset, gains, overrides, o["seed"], duration=duration, dt=dt, stage=stage))
     from jaxslider.commands.common import default_spec_for, setup_label
     where = setup_label(_namespace(preset, stage))
-    if isinstance(spec, str):
-        spec = uncertainty.load_spec(spec)
-    elif isinstance(spec, dict):
-        spec = uncertainty.parse_spec(spec)
-    elif spec is None:
-        spec = default_spec_for(_namespace(preset, stage))
+    spec = resolve_spec(spec, preset, stage)
     check_freeze(freeze, type(gains0)._fields)
     freeze = default_frozen(cfg) if freeze is None else tuple(freeze)
     bnds = {**default_bounds(cfg), **(bounds or {})}
