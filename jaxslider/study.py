@@ -74,7 +74,7 @@ DEFAULT_BUDGET = 60.0  # [s] of tuning per structure
 DEFAULT_REALIZATIONS = 256  # held out, as `jaxslider robustness`
 # the tuner's options a study passes on (the same for every structure); the others keep tune's defaults
 TUNE_OPTIONS = ("realizations", "iterations", "horizon", "risk", "lr", "restarts", "patience", "settle",
-                "chatter_weight", "grad_quantizer")
+                "chatter_weight", "grad_quantizer", "optimizer")
 
 
 def parse_structures(raw) -> list[str]:

@@ -21,7 +21,7 @@ from jaxslider.presets import with_controller
 from jaxslider.ranges import Range
 from jaxslider.loop import rollout
 from tuning.autotune import (BOUND_MARGIN, CHECKPOINT_FILE, autotune, effective_range, from_unconstrained,
-                             make_transform, make_transforms, to_unconstrained)
+                             held_at_bounds, make_transform, make_transforms, project, to_unconstrained)
 from tuning.objective import Objective, batch_loss, loss_and_grad
 from jaxslider import uncertainty
 from tuning.realizations import TRAIN, VALIDATION, realization_set
@@ -179,33 +179,52 @@ def test_transforms_follow_the_ranges_round_trip_and_stay_inside():
     gains, _, _ = get_preset("paper")
     transforms, start = make_transforms(gains)
     for name, tr in transforms.items():
-        expected = "logistic" if name in ("gamma1", "gamma2", "K_star") else "log"
+        expected = "box" if name in ("gamma1", "gamma2", "K_star") else "log"
         assert tr.kind == expected, name
         x0 = float(getattr(start, name))
         assert float(tr.forward(tr.inverse(x0))) == pytest.approx(x0, rel=1e-12), name
         for z in np.linspace(-30.0, 30.0, 13):
-            x = float(tr.forward(jnp.asarray(z)))
+            x = float(tr.forward(tr.project(jnp.asarray(z))))
             assert GAIN_SPECS[name].contains(x), (name, z, x)
-            if abs(z) <= 10:  # beyond, 1 - sigmoid(z) has too few digits left to invert
-                assert tr.inverse(x) == pytest.approx(z, rel=1e-9, abs=1e-9), (name, z)
+            assert float(tr.forward(jnp.asarray(z))) == x, name  # forward sees the projected value
     z = to_unconstrained(start, transforms)
     back = from_unconstrained(z, transforms)
     assert all(float(a) == pytest.approx(float(b), rel=1e-12) for a, b in zip(back, start))
-    # user bounds: a positive range bounded on both sides is log-logistic
+    # a box: closed bounds reached exactly, open ones kept BOUND_MARGIN of the width inside
+    g1, k = transforms["gamma1"], transforms["K_star"]
+    assert (g1.z_low, g1.z_high) == (BOUND_MARGIN, 1.0) and (k.z_low, k.z_high) == (BOUND_MARGIN, 1 - BOUND_MARGIN)
+    # user bounds: a positive range bounded on both sides is a box in log coordinates
     rng = effective_range("p4", GAIN_SPECS["p4"], {"p4": (1e6, 1e7)})
     tr, x0 = make_transform("p4", rng, 5.25e6)
-    assert tr.kind == "loglogistic" and x0 == 5.25e6
+    assert tr.kind == "box_log" and x0 == 5.25e6 and (tr.z_low, tr.z_high) == (math.log(1e6), math.log(1e7))
     for z in (-30.0, -1.0, 0.0, 2.0, 30.0):
         assert 1e6 <= float(tr.forward(jnp.asarray(z))) <= 1e7
-    # a start on a closed bound of a bounded range is moved inside; of a half-line, refused
+    # a start on a closed bound of a box stays there; of a half-line it is refused
     tr, x0 = make_transform("gamma1", GAIN_SPECS["gamma1"], 1.0)
-    assert tr.kind == "logistic" and x0 == pytest.approx(1 - BOUND_MARGIN)
+    assert tr.kind == "box" and x0 == 1.0
     with pytest.raises(ValueError, match="K1"):
         make_transform("K1", GAIN_SPECS["K1"], 0.0)
     with pytest.raises(ValueError, match="p4"):
         make_transform("p4", rng, 2e7)
     with pytest.raises(ValueError, match="integer"):
         make_transform("n", Range("-", 0.0, 10.0, integer=True), 3.0)
+
+
+def test_a_box_gain_is_projected_and_its_outward_gradient_held():
+    """The derivative of forward is the identity inside the box and on its bound (so an outward
+    gradient is seen there and then held at 0 by held_at_bounds, the projected-gradient active set)."""
+    gains, _, _ = get_preset("paper")
+    transforms, start = make_transforms(gains)
+    tr = transforms["gamma1"]
+    for z in (0.5, 1.0):
+        assert float(jax.grad(tr.forward)(jnp.asarray(z))) == 1.0
+    z = to_unconstrained(start, transforms)._replace(gamma1=jnp.asarray(1.0), gamma2=jnp.asarray(0.5))
+    g = jax.tree.map(lambda a: jnp.asarray(-1.0), z)  # descent direction +1 everywhere
+    held = held_at_bounds(z, g, transforms)
+    assert float(held.gamma1) == 0.0 and float(held.gamma2) == -1.0 and float(held.p4) == -1.0
+    assert float(held_at_bounds(z, jax.tree.map(lambda a: -a, g), transforms).gamma1) == 1.0  # inward: kept
+    moved = project(jax.tree.map(lambda a: a + 3.0, z), transforms)
+    assert float(moved.gamma1) == 1.0 and float(moved.K_star) == 1 - BOUND_MARGIN and float(moved.p4) == float(z.p4) + 3
 
 
 # ------------------------------------------------------------------------------------------------

@@ -8,12 +8,15 @@ Coordinates (`make_transforms`, from each gain's `Range` intersected with the us
     (lo, inf),  lo = 0   x = exp(z)                       positive gains (log)
     (lo, inf),  lo != 0  x = lo + exp(z)
     (-inf, hi)           x = hi - exp(z)
-    (lo, hi),   lo > 0   x = exp(log lo + (log hi - log lo) sigmoid(z))   (log-logistic)
-    (lo, hi),   lo <= 0  x = lo + (hi - lo) sigmoid(z)                   (logistic: gamma1, gamma2, K*)
+    (lo, hi),   lo > 0   x = exp(z),  z in [log lo, log hi]       (box_log: gamma0 within its clip)
+    (lo, hi),   lo <= 0  x = z,       z in [lo, hi]               (box: gamma1, gamma2, K*)
     (-inf, inf)          x = x0 + s z, s = max(|x0|, 1)
-so every iterate lies inside its range (strictly, until float64 saturates at |z| ~ 36). A start on a closed bound of a bounded range
-(gamma1 = 1) is moved inside by `BOUND_MARGIN` of the width; a start on a closed bound of a
-half-line (K1 = 0) cannot be tuned in these coordinates: freeze it or start inside.
+so every iterate lies inside its range. A bounded range is a box in z and every update is projected
+onto it (projected gradient): a closed bound (gamma1 = gamma2 = 1, the linear sliding law) is reached
+in a few steps and held while the gradient points outward, where a logistic coordinate would put it
+at z = +inf, approached at a rate that vanishes with sigmoid' (the optimum of the realistic preset is
+there: docs/tuning.md); an open bound is kept `BOUND_MARGIN` of the width inside. A start on a
+closed bound of a half-line (K1 = 0) cannot be tuned in log coordinates: freeze it or start inside.
 
 One iteration, for each of R restarts side by side (one batch of R x B rollouts, sharded over
 devices by `parallel.element_map`): per realization the loss and the requirement metrics with
@@ -72,12 +75,19 @@ BOUND_MARGIN = 1e-3  # fraction of a bounded range's width by which a start on a
 
 
 class Transform(NamedTuple):
-    """x = forward(z) for one scalar gain; `kind` names the map (see the module docstring)."""
+    """x = forward(z) for one scalar gain; `kind` names the map (see the module docstring); a box
+    kind holds z in [z_low, z_high] (`project`)."""
 
-    kind: str  # 'log' | 'shift_log' | 'reflect_log' | 'loglogistic' | 'logistic' | 'affine'
+    kind: str  # 'log' | 'shift_log' | 'reflect_log' | 'box_log' | 'box' | 'affine'
     low: float
     high: float
     scale: float = 1.0  # 'affine' only
+    z_low: float = -math.inf
+    z_high: float = math.inf
+
+    def project(self, z):
+        """z on the box [z_low, z_high] (the identity for unbounded kinds); traceable."""
+        return jnp.clip(z, self.z_low, self.z_high) if self.kind in ("box", "box_log") else z
 
     def forward(self, z):
         lo, hi = self.low, self.high
@@ -87,10 +97,13 @@ class Transform(NamedTuple):
             return lo + jnp.exp(z)
         if self.kind == "reflect_log":
             return hi - jnp.exp(z)
-        if self.kind == "loglogistic":
-            return jnp.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * jax.nn.sigmoid(z))
-        if self.kind == "logistic":
-            return lo + (hi - lo) * jax.nn.sigmoid(z)
+        if self.kind in ("box", "box_log"):  # the projected value, with the derivative of the identity (at a
+            zp = jax.lax.stop_gradient(self.project(z)) + (z - jax.lax.stop_gradient(z))  # bound the outward gradient
+            # is seen, and held by held_at_bounds)
+            if self.kind == "box":
+                return zp
+            x = jnp.exp(zp)  # exp(log lo) may round below lo: the value clipped, the derivative exp's
+            return jax.lax.stop_gradient(jnp.clip(x, lo, hi)) + (x - jax.lax.stop_gradient(x))
         return lo + self.scale * z  # affine: low holds x0
 
     def inverse(self, x: float) -> float:
@@ -101,15 +114,11 @@ class Transform(NamedTuple):
             return math.log(x - lo)
         if self.kind == "reflect_log":
             return math.log(hi - x)
-        if self.kind == "loglogistic":
-            return _logit((math.log(x) - math.log(lo)) / (math.log(hi) - math.log(lo)))
-        if self.kind == "logistic":
-            return _logit((x - lo) / (hi - lo))
+        if self.kind == "box_log":
+            return math.log(x)
+        if self.kind == "box":
+            return float(x)
         return (x - lo) / self.scale
-
-
-def _logit(p: float) -> float:
-    return math.log(p) - math.log1p(-p)
 
 
 def effective_range(name: str, spec: Range, bounds: dict | None) -> Range:
@@ -134,10 +143,12 @@ def make_transform(name: str, rng: Range, x0: float) -> tuple[Transform, float]:
     if not (math.isfinite(x0) and rng.contains(x0)):
         raise ValueError(f"gain {name} = {x0:g} is outside its tuning range {rng.describe()}")
     if math.isfinite(lo) and math.isfinite(hi):
-        margin = BOUND_MARGIN * (hi - lo)
-        x0 = min(max(x0, lo + margin), hi - margin)
-        kind = "loglogistic" if lo > 0 else "logistic"
-        return Transform(kind, lo, hi), x0
+        kind = "box_log" if lo > 0 else "box"
+        a, b = (math.log(lo), math.log(hi)) if kind == "box_log" else (lo, hi)
+        margin = BOUND_MARGIN * (b - a)
+        tr = Transform(kind, lo, hi, z_low=a + margin if rng.low_open else a, z_high=b - margin if rng.high_open else b)
+        z0 = tr.inverse(x0)
+        return tr, x0 if float(tr.project(z0)) == z0 else float(tr.forward(tr.project(z0)))
     if math.isfinite(lo):
         if x0 <= lo:
             raise ValueError(f"gain {name} = {x0:g} is on the bound of its range {rng.describe()}: "
@@ -179,6 +190,23 @@ def to_unconstrained(gains, transforms: dict[str, Transform]):
     """z with the type of gains: free gains mapped by their transform's inverse, frozen ones kept."""
     return type(gains)(**{k: jnp.asarray(transforms[k].inverse(float(v)) if k in transforms else float(v), jnp.float64)
                           for k, v in gains._asdict().items()})
+
+
+def project(z, transforms: dict[str, Transform]):
+    """z with every box coordinate projected onto its box (traceable; any leaf shapes)."""
+    return type(z)(**{k: transforms[k].project(v) if k in transforms else v for k, v in z._asdict().items()})
+
+
+def held_at_bounds(z, g, transforms: dict[str, Transform]):
+    """The z-gradient g with its components set to 0 where a box coordinate is on its bound and the
+    descent direction -g points out of the box (the active set of projected gradient): no optimizer
+    state (Adam's moments, L-BFGS's pairs) builds up against a bound the iterate cannot cross."""
+    def one(k, zk, gk):
+        tr = transforms.get(k)
+        if tr is None or tr.kind not in ("box", "box_log"):
+            return gk
+        return jnp.where(((zk <= tr.z_low) & (gk > 0)) | ((zk >= tr.z_high) & (gk < 0)), 0.0, gk)
+    return type(g)(**{k: one(k, getattr(z, k), v) for k, v in g._asdict().items()})
 
 
 def from_unconstrained(z, transforms: dict[str, Transform]):
@@ -315,12 +343,13 @@ def _update(z, opt_state, lam, scale, on, terms, jac, *, transforms, objective, 
         _, vjp = jax.vjp(lambda zz: from_unconstrained(zz, tr), z_r)
         (g_z,) = vjp(g_r)
         g_z = jax.tree.map(lambda g, fr: jnp.where(fr, g, 0.0), g_z, mask)
+        g_z = held_at_bounds(z_r, g_z, tr)
         norm = jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(g_z)))
         if clip_norm > 0:
             g_z, _ = optax.clip_by_global_norm(clip_norm).update(g_z, optax.EmptyState())
         upd, st_r = opt.update(g_z, st_r, z_r)
         z_new = optax.apply_updates(z_r, jax.tree.map(lambda u: scale_r * u, upd))
-        z_new = jax.tree.map(lambda new, old, fr: jnp.where(fr, new, old), z_new, z_r, mask)
+        z_new = project(jax.tree.map(lambda new, old, fr: jnp.where(fr, new, old), z_new, z_r, mask), tr)
         return z_new, st_r, norm
 
     z_new, opt_state, norm = jax.vmap(update)(z, g_gains, opt_state, scale)
@@ -364,7 +393,7 @@ def restart_starts(z0, transforms, restarts: int, spread: float, seed: int):
             d = spread * jax.random.normal(jax.random.fold_in(key, i), (restarts - 1,), jnp.float64)
             v = v.at[1:].add(d)
         out[name] = v
-    return type(z0)(**out)
+    return project(type(z0)(**out), transforms)
 
 
 def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, objective: Objective = Objective(),

@@ -32,8 +32,9 @@ DEFAULTS = dict(
     final_horizon=None, final_iterations=0, settle=0.05, chatter_weight=0.1, lr=0.1, patience=40,
     risk="mean", require=(), require_quantile=0.99, restarts=1, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=1,
-    penalty=1.0, require_start=0.5,
+    penalty=1.0, require_start=0.5, optimizer="adam",
 )
+OPTIMIZERS = ("adam", "lbfgs")
 EXIT_INFEASIBLE = 3
 
 
@@ -241,13 +242,15 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         f"spec (seed {o['seed']}), risk {risk}" + (f", requirements {', '.join(map(str, reqs))} at quantile "
                                                      f"{o['require_quantile']:g}" if reqs else "")
         + f"; {' then '.join(f'{k} iterations at {c.duration:g} s' for c, k in stages)}; selection on {n_val} "
-        f"validation realizations over {cfg.duration:g} s; Adam lr {o['lr']:g} (cosine decay), {o['restarts']} "
+        f"validation realizations over {cfg.duration:g} s; " + (f"Adam lr {o['lr']:g} (cosine decay)" if o["optimizer"] == "adam"
+        else f"L-BFGS, first step {o['lr']:g}") + f", {o['restarts']} "
         f"restart(s), {n_dev} device(s)")
     t0 = time.perf_counter()
     from jaxslider.baseline import PID_SPECS
     from jaxslider.gains import GAIN_SPECS
     res = autotune(gains0, plant, stages[0][0], specs=PID_SPECS if cfg.law == "pid" else GAIN_SPECS, objective=obj, train=train, val=val, seed=o["seed"], stages=stages,
-                   val_config=cfg, learning_rate=o["lr"], freeze=freeze, bounds=bnds, patience=o["patience"],
+                   val_config=cfg, learning_rate=o["lr"], optimizer=_optimizer(o), clip_norm=0.0 if o["optimizer"] == "lbfgs"
+                   else 1.0, freeze=freeze, bounds=bnds, patience=o["patience"],
                    checkpoint_dir=checkpoint_dir, resume=resume, rollout_checkpoint=o["block"], progress=progress,
                    risk=risk, requirements=reqs, quantile=o["require_quantile"], restarts=o["restarts"],
                    spread=o["spread"], devices=n_dev, time_budget=o["budget"],
@@ -294,6 +297,15 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                   "tuning_losses": [float(x) for x in h.train_loss if math.isfinite(x)]}
     out = TuneReport(res.gains, cfg, res, report, "", provenance)
     return out._replace(text=format_report(out))
+
+
+def _optimizer(o: dict):
+    """The optax transformation of --optimizer (None: autotune's default, Adam with a cosine decay over the
+    iterations); L-BFGS takes --lr as its first step [z units] and the gradient unclipped."""
+    if o["optimizer"] == "adam":
+        return None
+    from .lbfgs import lbfgs
+    return lbfgs(first_step=float(o["lr"]))
 
 
 def _held_out(gains0, gains, plant, cfg, spec, sampling, test_seed, n, n_dev, obj, reqs, q) -> dict:
@@ -396,6 +408,8 @@ def check_options(o: dict) -> None:
         raise ValueError(f"--spread = {o['spread']!r} must be finite and >= 0")
     if not (math.isfinite(o["settle"]) and 0 <= o["settle"] < o["horizon"]):
         raise ValueError(f"--settle = {o['settle']!r} must be >= 0 and shorter than --horizon = {o['horizon']!r} [s]")
+    if o["optimizer"] not in OPTIMIZERS:
+        raise ValueError(f"--optimizer = {o['optimizer']!r} is unknown (allowed: {', '.join(OPTIMIZERS)})")
     if o["grad_quantizer"] not in ("noise", "round"):
         raise ValueError(f"--grad-quantizer = {o['grad_quantizer']!r} is unknown (allowed: noise, round)")
     if not (isinstance(o["require_start"], (int, float)) and 0 <= o["require_start"] < 1):

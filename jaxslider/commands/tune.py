@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 
-from tuning.job import DEFAULTS, EXIT_INFEASIBLE
+from tuning.job import DEFAULTS, EXIT_INFEASIBLE, OPTIMIZERS
 
 from .common import add_setup_args
 
@@ -65,8 +65,11 @@ def register(sub):
                    help="start of the evaluation window of the loss [s] (default %(default)s)")
     p.add_argument("--chatter-weight", type=float, default=d["chatter_weight"], metavar="W",
                    help="loss per V of RMS period-to-period change of u, against 1 per um of RMS error (default %(default)s)")
+    p.add_argument("--optimizer", choices=OPTIMIZERS, default=d["optimizer"],
+                   help="adam (cosine-decayed rate) or lbfgs (quasi-Newton; tuning/lbfgs.py) (default %(default)s)")
     p.add_argument("--lr", type=float, default=d["lr"], help="Adam learning rate in unconstrained coordinates, "
-                                                              "cosine decay to 3 %% (default %(default)s)")
+                                                              "cosine decay to 3 %%; L-BFGS: its first step "
+                                                              "(default %(default)s)")
     p.add_argument("--patience", type=int, default=d["patience"],
                    help="stop after this many iterations without a better validation risk (default %(default)s; 0: never)")
     p.add_argument("--freeze", metavar="NAME,...",
@@ -108,7 +111,7 @@ def run(args) -> int:
     options = dict(realizations=args.realizations, val_realizations=args.val_realizations,
                    test_realizations=args.test_realizations, iterations=args.iterations, horizon=args.horizon,
                    final_horizon=args.final_horizon, final_iterations=args.final_iterations, settle=args.settle,
-                   chatter_weight=args.chatter_weight, lr=args.lr, patience=args.patience, risk=args.risk,
+                   chatter_weight=args.chatter_weight, lr=args.lr, optimizer=args.optimizer, patience=args.patience, risk=args.risk,
                    require=tuple(args.require), require_quantile=args.require_quantile, restarts=args.restarts,
                    devices=args.devices, seed=args.seed, test_seed=args.test_seed, budget=args.budget,
                    grad_quantizer=args.grad_quantizer, validate_every=args.validate_every, penalty=args.penalty,
