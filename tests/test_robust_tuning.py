@@ -179,7 +179,9 @@ def test_a_violated_requirement_is_met_after_tuning(tiny):
     val = realization_set(kw["spec"], plant, kw["seed"], kw["n_val"], 1)
     chatter = lambda g: np.asarray(batch_terms(g, val, cfg, obj).chatter)
     bound = 0.7 * float(np.max(chatter(free.gains)))  # the unconstrained optimum violates it by 43 %
-    res = autotune(gains, plant, cfg, requirements=[f"chatter<={bound}"], quantile=1.0, **kw)
+    # since the box coordinates (e8c159c) the unconstrained optimum chatters less and the bound lies 3.4x below
+    # the start: 20 iterations end at c = +0.077, 40 meet it (c = -0.18)
+    res = autotune(gains, plant, cfg, requirements=[f"chatter<={bound}"], quantile=1.0, **{**kw, "iterations": 40})
     assert res.history.val_constraints[0, 0] > np.log(2)  # the start violates it by more than 2x
     assert res.feasible and res.val_constraints[0] <= 0, res.val_constraints
     assert np.max(chatter(res.gains)) <= bound
