@@ -67,3 +67,13 @@ def test_the_tuner_runs_with_lbfgs_and_lowers_the_training_risk():
     h = res.history
     assert np.all(np.isfinite(h.train_loss)) and h.train_loss[h.accepted].min() < h.train_loss[0]
     assert res.best_val_loss <= h.val_loss[0]
+
+
+def test_an_unknown_optimizer_is_refused_in_one_line(capsys):
+    from jaxslider import cli
+    from tuning import tune
+    with pytest.raises(ValueError, match=r"^--optimizer = 'sgd' is unknown \(allowed: adam, lbfgs\)$"):
+        tune("realistic", optimizer="sgd")
+    rc = cli.main(["tune", "--optimizer", "sgd", "--out", "never.json"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "--optimizer" in err and "Traceback" not in err
