@@ -36,8 +36,10 @@ def continuous_ideal_model(gains, cfg, ref, t, y0, v0):
     m, c, k = cfg.m, cfg.c, cfg.k
     p1, p2, p3 = float(gains.p1), float(gains.p2), float(gains.p3)
 
+    ref_at = jax.jit(ref)  # one compiled call per right-hand side evaluation
+
     def rhs(tt, x):
-        rs = ref(jnp.asarray(tt))
+        rs = ref_at(jnp.asarray(tt))
         r, dr, ddr = float(rs.r), float(rs.dr), float(rs.ddr)
         f_u = m / p3 * (-p1 * (x[0] - r) - p2 * (x[1] - dr)) + c * x[1] + k * x[0] + m * ddr  # Eq. 32
         return [x[1], (-c * x[1] - k * x[0] + f_u) / m]  # Eq. 3

@@ -166,7 +166,7 @@ def test_bandwidth_is_differentiable_in_the_closed_loop(name):
         tr = js.rollout(g, p.plant, p.config, jax.random.PRNGKey(0))
         return jnp.mean((tr.y - tr.r) ** 2) * 1e18
 
-    val, grad = jax.value_and_grad(loss)(jnp.asarray(OMEGA))
+    val, grad = jax.jit(jax.value_and_grad(loss))(jnp.asarray(OMEGA))  # compiled once, as the tuner's gradient
     assert np.isfinite(float(val)) and np.isfinite(float(grad)) and float(grad) != 0.0
 
 

@@ -3,6 +3,7 @@ as constraints, the quantiser's noise model in the gradient, and 1 vs 2 devices 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import subprocess
@@ -95,17 +96,23 @@ def realistic_short():
     return gains, plant, cfg, real
 
 
+@functools.partial(jax.jit, static_argnames=("cfg", "obj", "per_realization"))
+def _mean_grad(gains, plants, keys, *, cfg, obj, per_realization):
+    from tuning.objective import realization_terms
+    loss = lambda g, p, k: realization_terms(g, p, k, cfg, obj).loss
+    f = lambda g: jnp.mean(jax.vmap(loss, (0 if per_realization else None, 0, 0))(g, plants, keys))
+    return jax.grad(f)(gains)
+
+
 def _grads(gains, real, cfg, obj, broadcast):
     """Batch-mean gradient with the gains broadcast over the batch (in_axes None) or given per
-    realization (in_axes 0): the same mathematics, other rounding."""
-    from tuning.objective import realization_terms
-    n = real.keys.shape[0]
+    realization (in_axes 0): the same mathematics, other rounding. The plants are arguments of the
+    two compiled programs, so the smoothed and the quantised realizations run the same two programs."""
     if broadcast:
-        f = lambda g: jnp.mean(jax.vmap(lambda p, k: realization_terms(g, p, k, cfg, obj).loss)(real.plants, real.keys))
-        return jax.jit(jax.grad(f))(gains)
-    stacked = jax.tree.map(lambda a: jnp.broadcast_to(a, (n,)), gains)
-    f = lambda gs: jnp.mean(jax.vmap(lambda g, p, k: realization_terms(g, p, k, cfg, obj).loss)(gs, real.plants, real.keys))
-    return jax.tree.map(lambda a: jnp.sum(a), jax.jit(jax.grad(f))(stacked))
+        return _mean_grad(gains, real.plants, real.keys, cfg=cfg, obj=obj, per_realization=False)
+    stacked = jax.tree.map(lambda a: jnp.broadcast_to(a, (real.keys.shape[0],)), gains)
+    return jax.tree.map(lambda a: jnp.sum(a),
+                        _mean_grad(stacked, real.plants, real.keys, cfg=cfg, obj=obj, per_realization=True))
 
 
 def test_smoothed_quantiser_makes_the_gradient_independent_of_rounding(realistic_short):
@@ -127,8 +134,9 @@ def test_smoothed_quantiser_makes_the_gradient_independent_of_rounding(realistic
     rel = gap(_grads(gains, smooth, cfg, obj, True), _grads(gains, smooth, cfg, obj, False))
     # with the true quantiser the same two computations disagree by whole quanta (the reason for the model)
     rel_q = gap(_grads(gains, real, cfg, obj, True), _grads(gains, real, cfg, obj, False))
-    # measured at 242f21e (realistic W' +20 %): smoothed 1.4e-7 (K2) to 2.5e-5 (p4), quantised 0.05 to
-    # 0.37; on the former +70 % preset the smoothed gaps were below 1e-6
+    # measured at 0d19ab4: smoothed 3.8e-8 (K1) to 4.0e-6 (p4), quantised 0.05 to 0.37 (at 242f21e, realistic
+    # W' +20 %, with the plants compiled in as constants: smoothed 1.4e-7 to 2.5e-5, quantised the same); on the
+    # former +70 % preset the smoothed gaps were below 1e-6
     assert max(rel.values()) < 1e-4, rel
     assert all(rel_q[k] > 1000 * rel[k] for k in names), (rel_q, rel)
 
