@@ -69,11 +69,10 @@ def test_the_tuner_runs_with_lbfgs_and_lowers_the_training_risk():
     assert res.best_val_loss <= h.val_loss[0]
 
 
-def test_an_unknown_optimizer_is_refused_in_one_line(capsys):
-    from jaxslider import cli
+def test_an_unknown_optimizer_is_refused_in_one_line(capsys, tmp_path):
+    from test_bad_input import refused
     from tuning import tune
     with pytest.raises(ValueError, match=r"^--optimizer = 'sgd' is unknown \(allowed: adam, lbfgs\)$"):
         tune("realistic", optimizer="sgd")
-    rc = cli.main(["tune", "--optimizer", "sgd", "--out", "never.json"])
-    err = capsys.readouterr().err
-    assert rc == 2 and err.count("\n") == 1 and "--optimizer" in err and "Traceback" not in err
+    refused(capsys, ["tune", "--optimizer", "sgd", "--out", tmp_path / "never.json"], "--optimizer", "'sgd'",
+            folder=tmp_path)
