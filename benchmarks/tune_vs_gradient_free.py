@@ -229,13 +229,13 @@ def run_gradient(s: dict, budget) -> dict:
                devices=s["devices"], budget=None if budget is None else float(budget), progress=False, log=log)
     h, rep = res.result.history, res.report
     n_it = int(len(h.iteration))
-    n_val = int((~_isnan(h.val_loss)).sum())
-    R = int(rep["options"]["restarts"])  # every iteration takes a gradient (and a validation) per restart
+    # a gradient (and a validation) per running restart and iteration: NaN marks a pruned restart
+    n_grad, n_valid = int((~_isnan(h.train_loss_all)).sum()), int((~_isnan(h.val_loss_all)).sum())
     cost = measure_costs(P) if s.get("measure_costs", True) else dict(gradient=math.nan, validation=math.nan)
     return dict(tuner="gradient", seconds=rep["tuning"]["seconds"], stopped=res.result.stopped,
                 gains=floats(res.gains), train_start=float(h.train_loss[0]), train_best=float(min(h.train_loss)),
                 val_best=float(res.result.best_val_loss), val_diverged=rep["tuning"]["validation_diverged"],
-                steps=n_it, step_unit="iterations", gradients=n_it * R, forward_evals=0, validations=n_val * R,
+                steps=n_it, step_unit="iterations", gradients=n_grad, forward_evals=0, validations=n_valid,
                 best_step=int(res.result.best_iteration), cost=cost,
                 history=dict(elapsed=h.elapsed.tolist(), train=h.train_loss.tolist(), val=h.val_loss.tolist()))
 

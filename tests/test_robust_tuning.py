@@ -246,3 +246,32 @@ def test_requirements_wait_for_requirements_from(tiny):
     np.testing.assert_allclose(late.history.train_loss, free.history.train_loss, rtol=1e-9)
     for name in gains._fields:
         np.testing.assert_allclose(late.history.gains[name], free.history.gains[name], rtol=1e-9, err_msg=name)
+
+
+def test_a_tail_risk_starts_from_the_means_path_at_risk_from(tiny):
+    """Before `risk_from` the training minimises the mean: the path is the mean-risk run's; from it
+    the recorded training risk is the worst of the 2 realizations, mean <= max <= 2 mean."""
+    gains, plant, cfg, kw, free = tiny
+    k = 10
+    late = autotune(gains, plant, cfg, risk="worst", risk_from=k, **kw)
+    np.testing.assert_array_equal(late.history.train_loss[:k], free.history.train_loss[:k])
+    for name in gains._fields:
+        np.testing.assert_array_equal(late.history.gains[name][:k + 1], free.history.gains[name][:k + 1], err_msg=name)
+    mean_k, worst_k = free.history.train_loss[k], late.history.train_loss[k]  # the same iterate, two risks
+    assert mean_k < worst_k <= 2 * mean_k
+
+
+def test_pruning_keeps_the_better_half_on_validation_and_leaves_their_paths_unchanged(tiny):
+    """4 restarts, after 2 iterations the worse half (by each restart's best validation so far)
+    stops; the other two follow the same path as without pruning."""
+    gains, plant, cfg, kw, free = tiny
+    kw = {**kw, "iterations": 5, "restarts": 4}
+    full = autotune(gains, plant, cfg, **kw)
+    pruned = autotune(gains, plant, cfg, prune_at=2, **kw)
+    tl, vl = pruned.history.train_loss_all, full.history.val_loss_all
+    assert np.isfinite(tl[:2]).all()
+    alive = np.flatnonzero(np.isfinite(tl[2]))
+    np.testing.assert_array_equal(alive, np.sort(np.argsort(np.nanmin(vl[:2], axis=0))[:2]))
+    assert (np.isfinite(tl[2:]) == np.isfinite(tl[2])).all()  # once only
+    np.testing.assert_allclose(tl[:, alive], full.history.train_loss_all[:, alive], rtol=1e-9)
+    assert pruned.best_restart in alive

@@ -57,7 +57,7 @@ import optax
 from jaxslider.gains import GAIN_SPECS
 from jaxslider.ranges import Range
 
-from .checkpoint import (CHECKPOINT_FILE, HIST_INTS, HIST_SCALARS, empty_history, fingerprint, gains_dict,
+from .checkpoint import (CHECKPOINT_FILE, HIST_SCALARS, empty_history, fingerprint, gains_dict,
                          load_checkpoint, save_checkpoint)
 from . import parallel
 from .objective import Objective, realization_jacobian, realization_terms, smooth_quantiser
@@ -223,7 +223,7 @@ class History(NamedTuple):
     `*_all` hold every restart, (K, R)."""
 
     iteration: np.ndarray  # (K,) int
-    train_loss: np.ndarray  # (K,) training risk at the gains the step started from (quantiser model)
+    train_loss: np.ndarray  # (K,) training risk (the mean before risk_from) at the gains the step started from
     val_loss: np.ndarray  # (K,) validation risk at those gains (NaN where not validated)
     grad_norm: np.ndarray  # (K,) global norm of the z-gradient before clipping
     train_diverged: np.ndarray  # (K,) int, training realizations flagged diverged
@@ -363,24 +363,26 @@ def _val_reduce(terms, *, objective, risk, reqs, q):
 
 
 class _Layout(NamedTuple):
-    """R x B elements (restart-major), padded to a multiple of devices x chunk, as host arrays."""
+    """B elements for each of R running restarts (restart-major), padded to a multiple of devices x
+    chunk, as host arrays."""
 
     plants: object  # PlantParams, (E,) numpy leaves
     keys: np.ndarray  # (E, 2)
     owner: np.ndarray  # (E,) restart of each element
-    R: int
+    R: int  # restarts laid out (the running ones)
     B: int
 
     def gains(self, gains_r):
         return jax.tree.map(lambda a: np.asarray(a)[self.owner], gains_r)
 
 
-def _layout(real: Realizations, R: int, mesh, chunk: int) -> _Layout:
-    B = int(np.shape(real.keys)[0])
+def _layout(real: Realizations, rows: tuple, mesh, chunk: int) -> _Layout:
+    """The layout of the restarts `rows` (indices into the R restarts)."""
+    B, R = int(np.shape(real.keys)[0]), len(rows)
     idx = parallel.pad_index(R * B, parallel.padded(R * B, mesh, chunk))
     per = np.tile(np.arange(B), R)[idx]
     return _Layout(jax.tree.map(lambda a: np.asarray(a)[per], real.plants), np.asarray(real.keys)[per],
-                   np.repeat(np.arange(R), B)[idx], R, B)
+                   np.repeat(np.asarray(rows), B)[idx], R, B)
 
 
 def restart_starts(z0, transforms, restarts: int, spread: float, seed: int):
@@ -406,7 +408,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
              callback: Callable | None = None, risk="mean", requirements=(), quantile: float = 0.99,
              rho: float = 1.0, restarts: int = 1, spread: float = 0.5, stages=None, val_config=None,
              devices="auto", chunk: int = parallel.DEFAULT_CHUNK, smooth_quantizer: bool = True,
-             time_budget: float | None = None, requirements_from: int = 0) -> TuneResult:
+             time_budget: float | None = None, requirements_from: int = 0, risk_from: int = 0,
+             prune_at: int = 0) -> TuneResult:
     """Tune `gains0` (a NamedTuple of scalar gains) by gradient descent on `objective`.
 
     Args:
@@ -422,11 +425,18 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         (clip_norm <= 0: no clipping).
       freeze: names of gains kept at their start; bounds: {name: (low, high)} narrowing its range.
       patience: stop after this many validations without a new best (0: never).
-      risk: 'mean' | 'cvar:ALPHA' | 'worst' (risk.py), over the realizations' losses.
+      risk: 'mean' | 'cvar:ALPHA' | 'worst' (risk.py), over the realizations' losses; the training
+        minimises the mean before iteration `risk_from` (a tail risk then starts from the mean's
+        optimum: the optimiser's memory and step scale are reset there), the selection on validation
+        and patience (counted from `risk_from`) use `risk` throughout.
       requirements: 'NAME<=BOUND' strings or `Requirement`s, each to hold on a fraction `quantile` of
         the realizations, by an augmented Lagrangian of penalty `rho` (risk.py), from iteration
         `requirements_from` on (before it the risk alone is minimised and patience does not count).
       restarts, spread: R starting points, gains0 and R - 1 drawn around it (`restart_starts`).
+      prune_at: after this many iterations (0: never) the worse half of the restarts (ordered by
+        their own best validation, as the selection orders them) stop; their rollouts are no longer
+        computed, so each later iteration costs half as much. Once only: a second halving picked
+        the wrong start on the measured default problem (docs/tuning.md).
       stages: ((SimConfig, iterations), ...) horizon schedule (default ((config, iterations),)).
       val_config: `SimConfig` of the validation rollouts (default: config).
       devices: 'auto' (every visible device) or N; chunk: realizations per vmap on a device.
@@ -447,6 +457,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     _check_int("restarts", restarts, 1)
     _check_int("chunk", chunk, 1)
     _check_int("requirements_from", requirements_from, 0)
+    _check_int("risk_from", risk_from, 0)
+    _check_int("prune_at", prune_at, 0)
     if stages is None:
         _check_int("iterations", iterations, 1)
         stages = ((config, iterations),)
@@ -466,6 +478,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     if time_budget is not None and not (math.isfinite(time_budget) and time_budget > 0):
         raise ValueError(f"time_budget = {time_budget!r} must be finite and > 0 [s]")
     risk = parse_risk(risk)
+    risk_from = risk_from if risk.kind != "mean" else 0
     reqs = tuple(parse_requirement(r) for r in requirements)
     val_config = stages[-1][0] if val_config is None else val_config
     for c, _ in stages:
@@ -489,23 +502,34 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
 
     mesh = parallel.make_mesh(parallel.n_devices(devices))
     R = restarts
-    tr_lay, va_lay = _layout(grad_train, R, mesh, chunk), _layout(val, R, mesh, chunk)
+    layouts = functools.lru_cache(maxsize=None)(lambda rows: (_layout(grad_train, rows, mesh, chunk),
+                                                              _layout(val, rows, mesh, chunk)))
     opt = optimizer if optimizer is not None else default_optimizer(float(learning_rate), iterations)
     metric_fields = _metric_fields(reqs)
     jac_maps = [_jacobian_map(c, objective, metric_fields, rollout_checkpoint, mesh, chunk) for c, _ in stages]
     val_map = _terms_map(val_config, objective, mesh, chunk)
-    update = functools.partial(_update, transforms=static_tr, objective=objective, opt=opt, clip_norm=float(clip_norm),
-                               risk=risk, reqs=reqs, q=float(quantile), rho=float(rho), fields=metric_fields)
+    updates = {r: functools.partial(_update, transforms=static_tr, objective=objective, opt=opt, clip_norm=float(clip_norm),
+                                    risk=r, reqs=reqs, q=float(quantile), rho=float(rho), fields=metric_fields)
+               for r in {parse_risk("mean"), risk}}
     val_reduce = functools.partial(_val_reduce, objective=objective, risk=risk, reqs=reqs, q=float(quantile))
 
-    def train_step(stage, z, opt_state, lam, scale, on):
-        gains_r = _gains_of(z, transforms=static_tr)
-        terms, jac = jac_maps[stage](tr_lay.gains(gains_r), tr_lay.plants, tr_lay.keys)
-        return update(z, opt_state, lam, scale, on, _split(terms, R, tr_lay.B), _split(jac, R, tr_lay.B))
+    def train_step(k, rows, z, opt_state, lam, scale, on):
+        """One step of the running restarts `rows`: (z', opt_state') of all R (the others unchanged)
+        and the (R,) risk, (R, m) constraints, |grad|, diverged count (NaN, inf, -1 for the others)."""
+        lay, ix = layouts(rows)[0], np.asarray(rows)
+        sub = lambda t: jax.tree.map(lambda a: a[ix], t)
+        terms, jac = jac_maps[stage_of[k]](lay.gains(_gains_of(z, transforms=static_tr)), lay.plants, lay.keys)
+        z_n, opt_n, f, c, norm, ndiv = updates[risk if k >= risk_from else parse_risk("mean")](
+            sub(z), sub(opt_state), lam[ix], scale[ix], on, _split(terms, lay.R, lay.B), _split(jac, lay.R, lay.B))
+        put = lambda full, part: jax.tree.map(lambda a, b: a.at[ix].set(b), full, part)
+        return (put(z, z_n), put(opt_state, opt_n), _spread(f, ix, R, math.nan), _spread(c, ix, R, math.inf),
+                _spread(norm, ix, R, math.nan), _spread(ndiv, ix, R, -1))
 
-    def val_eval(z):
-        terms = val_map(va_lay.gains(_gains_of(z, transforms=static_tr)), va_lay.plants, va_lay.keys)
-        return val_reduce(_split(terms, R, va_lay.B))
+    def val_eval(rows, z):
+        lay, ix = layouts(rows)[1], np.asarray(rows)
+        terms = val_map(lay.gains(_gains_of(z, transforms=static_tr)), lay.plants, lay.keys)
+        f, c, ndiv = val_reduce(_split(terms, lay.R, lay.B))
+        return _spread(f, ix, R, math.nan), _spread(c, ix, R, math.nan), _spread(ndiv, ix, R, -1)
 
     stage_of = np.repeat(np.arange(len(stages)), [k for _, k in stages])
 
@@ -515,20 +539,20 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     state = dict(k=0, best_key=[1, math.inf], best_val=math.inf, best_iter=-1, best_restart=0,
                  best=gains_dict(start), best_c=[math.nan] * m, since=0, stopped="", elapsed=0.0,
                  lam=[[0.0] * m for _ in range(R)], scale=[1.0] * R, best_train=[math.inf] * R,
-                 best_c_train=[math.inf] * R, rejected=0)
-    z_good, opt_good = z, opt_state  # each restart's last accepted iterate (step rejection)
+                 best_c_train=[math.inf] * R, rejected=0, running=list(range(R)), best_key_r=[[1, math.inf]] * R)
+    z_good = z  # each restart's last accepted iterate (step rejection)
     hist = empty_history(fields)
     meta = fingerprint(gains0, plant, [repr(c) for c, _ in stages], specs, objective, train, val, freeze, bounds,
                        clip_norm, patience, validate_every, rollout_checkpoint, opt_state,
                        learning_rate if optimizer is None else None)
     meta.update(risk=str(risk), requirements=[str(r) for r in reqs], quantile=float(quantile), rho=float(rho),
                 restarts=R, spread=float(spread), val_config=repr(val_config), chunk=chunk,
-                smooth_quantizer=bool(smooth_quantizer))
+                smooth_quantizer=bool(smooth_quantizer),
+                requirements_from=requirements_from, risk_from=risk_from, prune_at=prune_at)
     path = os.path.join(checkpoint_dir, CHECKPOINT_FILE) if checkpoint_dir else None
     if path and resume and os.path.exists(path):
-        pair, opt_pair, state, hist = load_checkpoint(path, meta, _stack(z, z), _stack(opt_state, opt_state), fields,
-                                                      state_fresh=state)
-        (z, z_good), (opt_state, opt_good) = _unstack(pair), _unstack(opt_pair)
+        pair, opt_state, state, hist = load_checkpoint(path, meta, _stack(z, z), opt_state, fields, state_fresh=state)
+        z, z_good = _unstack(pair)
         if state["stopped"] in ("iterations", "budget"):  # a finished run may be given more iterations or time
             state["stopped"] = ""  # (the default learning-rate schedule then follows the new total)
 
@@ -537,7 +561,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     def save():
         if path and main_process:
             os.makedirs(checkpoint_dir, exist_ok=True)
-            save_checkpoint(path, meta, _stack(z, z_good), _stack(opt_state, opt_good), state, hist)
+            save_checkpoint(path, meta, _stack(z, z_good), opt_state, state, hist)
 
     t_start = time.perf_counter() - state["elapsed"]
     bar = None
@@ -551,25 +575,35 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
             lam = jnp.asarray(state["lam"], jnp.float64).reshape(R, m)
             scale = jnp.asarray(state["scale"], jnp.float64)
             on = k >= requirements_from
-            z_new, opt_new, loss, c_tr, gnorm, ndiv = train_step(stage_of[k], z, opt_state, lam, scale,
+            if k == risk_from > 0:  # the tail risk starts from here: a new loss, so a fresh memory and step
+                opt_state = jax.vmap(opt.init)(z)
+                z_good = z
+                state.update(best_train=[math.inf] * R, scale=[1.0] * R)
+            rows = tuple(state["running"])
+            z_new, opt_new, loss, c_tr, gnorm, ndiv = train_step(k, rows, z, opt_state, lam, scale,
                                                                  jnp.asarray(float(on)))
             v_loss, v_c, v_div = [math.nan] * R, np.full((R, m), np.nan), [-1] * R
-            if k % validate_every == 0:
-                v_loss, v_c, v_div = val_eval(z)
-                v_loss, v_c, v_div = np.asarray(v_loss).tolist(), np.asarray(v_c), np.asarray(v_div).tolist()
-            loss, gnorm, ndiv = np.asarray(loss).tolist(), np.asarray(gnorm).tolist(), np.asarray(ndiv).tolist()
-            c_max = np.max(np.asarray(c_tr), axis=1).tolist() if m else [math.inf] * R  # inf: no requirement to approach
+            validated = k % validate_every == 0
+            if validated:
+                v_loss, v_c, v_div = val_eval(rows, z)
+                v_loss, v_div = v_loss.tolist(), v_div.tolist()
+            loss, gnorm, ndiv = loss.tolist(), gnorm.tolist(), ndiv.tolist()
+            c_max = np.max(c_tr, axis=1).tolist() if m else [math.inf] * R  # inf: no requirement to approach
             # step rejection: an iterate whose training risk rose above ACCEPT x the best so far, and
             # that did not bring the requirements closer either (its worst training constraint is no
-            # lower than the best so far), is dropped: the restart goes back to its last accepted
-            # iterate and halves its step scale; each accepted iterate grows the scale again by GROW,
-            # up to 1 (a trust region on the step)
-            accept = np.array([loss[r] <= ACCEPT * state["best_train"][r] or c_max[r] < state["best_c_train"][r]
-                               for r in range(R)])
+            # lower than the best so far), is dropped: the restart halves its step scale and tries
+            # again halfway back to its last accepted iterate (below); each accepted iterate grows the
+            # scale again by GROW, up to 1 (a trust region on the step)
+            accept = np.array([r in rows and (loss[r] <= ACCEPT * state["best_train"][r]
+                                              or c_max[r] < state["best_c_train"][r]) for r in range(R)])
             # commit the iteration (all or nothing: an interrupt above leaves the previous state)
-            z_good, opt_good = _select(accept, z, z_good), _select(accept, opt_state, opt_good)
-            z, opt_state = _select(accept, z_new, z_good), _select(accept, opt_new, opt_good)
-            for r in range(R):
+            # a rejected restart's next trial lies halfway back to its last accepted iterate (Armijo-type
+            # backtracking along the projected step; the box is convex, so the midpoint is feasible), and
+            # keeps the optimizer state of that iterate's update: no gradient pass re-evaluates it
+            z_good = _select(accept, z, z_good)
+            z = _select(accept, z_new, jax.tree.map(lambda a, b: 0.5 * (a + b), z_good, z))
+            opt_state = _select(accept, opt_new, opt_state)
+            for r in rows:
                 if accept[r]:
                     state["best_train"][r] = min(state["best_train"][r], loss[r])
                     state["best_c_train"][r] = min(state["best_c_train"][r], c_max[r])
@@ -577,23 +611,28 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                 else:
                     state["scale"][r] *= 0.5
                     state["rejected"] += 1
-            if not math.isnan(v_loss[0]):
+            if validated:
                 lam_h = np.asarray(state["lam"]).reshape(R, m)  # multipliers move only where the iterate was kept
                 state["lam"] = np.where(accept[:, None] & on, update_multiplier(lam_h, v_c, rho), lam_h).tolist()
                 improved = False
-                for r in range(R):
+                for r in rows:
                     worst_c = float(np.max(v_c[r])) if m else -math.inf
                     key = [0, v_loss[r]] if worst_c <= 0 else [1, worst_c]
+                    if math.isfinite(key[1]) and key < state["best_key_r"][r]:
+                        state["best_key_r"][r] = key
                     if math.isfinite(key[1]) and key < state["best_key"]:
                         state.update(best_key=key, best_val=v_loss[r], best_iter=k, best_restart=r,
                                      best={n: gains_k[n][r] for n in fields}, best_c=v_c[r].tolist())
                         improved = True
-                if improved or k < requirements_from:  # patience counts once the requirements act
+                if improved or k < max(requirements_from, risk_from):  # patience counts once risk and requirements act
                     state["since"] = 0
                 else:
                     state["since"] += 1
                     if patience and state["since"] >= patience:
                         state["stopped"] = "patience"
+            if k + 1 == prune_at and len(rows) > 1:  # the worse half of the restarts stop
+                order = sorted(rows, key=lambda r: state["best_key_r"][r])
+                state["running"] = sorted(order[:-(-len(rows) // 2)])
             state["k"] = k + 1
             state["elapsed"] = time.perf_counter() - t_start
             if time_budget is not None and state["elapsed"] >= time_budget and not state["stopped"]:
@@ -607,7 +646,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                 hist["gains"][name].append(gains_k[name])
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(train=f"{min(loss):.4g}", val=f"{min(v_loss):.4g}", best=f"{state['best_val']:.4g}",
+                bar.set_postfix(train=f"{np.nanmin(loss):.4g}", val=f"{np.nanmin(v_loss + [math.inf]):.4g}", best=f"{state['best_val']:.4g}",
                                 refresh=False)
             if state["k"] % checkpoint_every == 0:
                 save()
@@ -631,6 +670,14 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                       final_gains=final, history=_history_arrays(hist, r, m), stopped=state["stopped"], free=free,
                       best_restart=r, feasible=all(c <= 0 for c in best_c), val_constraints=best_c,
                       multipliers=tuple(np.asarray(state["lam"]).reshape(R, m)[r].tolist()))
+
+
+def _spread(x, ix, R: int, fill) -> np.ndarray:
+    """(R, ...) numpy: x's rows at ix, fill elsewhere."""
+    x = np.asarray(x)
+    out = np.full((R,) + x.shape[1:], fill, np.result_type(x.dtype, type(fill)))
+    out[ix] = x
+    return out
 
 
 def _select(mask, a, b):

@@ -16,7 +16,7 @@ import numpy as np
 from jaxslider.atomic import atomic_write
 
 CHECKPOINT_FILE = "checkpoint.npz"
-CHECKPOINT_FORMAT = "jaxslider.tune-checkpoint/1"
+CHECKPOINT_FORMAT = "jaxslider.tune-checkpoint/2"  # 2: one optimizer state (no re-evaluation after a rejection)
 HIST_SCALARS = ("iteration", "train_loss", "val_loss", "grad_norm", "train_diverged", "val_diverged", "elapsed",
                 "val_constraints", "accepted")  # per iteration: a scalar, or one value per restart / requirement
 HIST_INTS = ("iteration", "train_diverged", "val_diverged", "accepted")

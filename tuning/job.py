@@ -28,11 +28,11 @@ from .risk import parse_requirement, parse_risk, satisfied_fraction
 
 # Defaults of `jaxslider tune` (what fits in 5 minutes on a 2-core CPU, evaluation included)
 DEFAULTS = dict(
-    realizations=16, val_realizations=None, test_realizations=64, iterations=60, horizon=0.5,
+    realizations=16, val_realizations=None, test_realizations=64, iterations=110, horizon=0.5,
     final_horizon=None, final_iterations=0, settle=0.05, chatter_weight=0.1, lr=0.1, patience=20,
     risk="mean", require=(), require_quantile=0.99, restarts=4, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
-    penalty=1.0, require_start=0.5, optimizer="lbfgs",
+    penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="lbfgs", prune_at=10,
 )
 OPTIMIZERS = ("adam", "lbfgs")
 EXIT_INFEASIBLE = 3
@@ -186,7 +186,9 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         true quantiser with a straight-through derivative, as before issue 12), validate_every (iterations
         between validations on the full run; patience counts validations), penalty (rho of the
         augmented Lagrangian), require_start (fraction of the iterations run on the risk alone
-        before the requirements act, so they start from that optimum).
+        before the requirements act, so they start from that optimum), risk_start (fraction of the
+        iterations run on the mean before a tail risk, cvar or worst, takes over from its optimum),
+        prune_at (after this many iterations the worse half of the restarts stop; 0: never).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
@@ -244,7 +246,8 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         + f"; {' then '.join(f'{k} iterations at {c.duration:g} s' for c, k in stages)}; selection on {n_val} "
         f"validation realizations over {cfg.duration:g} s; " + (f"Adam lr {o['lr']:g} (cosine decay)" if o["optimizer"] == "adam"
         else f"L-BFGS, first step {o['lr']:g}") + f", {o['restarts']} "
-        f"restart(s), {n_dev} device(s)")
+        f"restart(s)" + (f" (halved after {o['prune_at']} iterations)" if o["prune_at"] and o["restarts"] > 1 else "")
+        + f", {n_dev} device(s)")
     t0 = time.perf_counter()
     from jaxslider.baseline import PID_SPECS
     from jaxslider.gains import GAIN_SPECS
@@ -255,7 +258,8 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                    risk=risk, requirements=reqs, quantile=o["require_quantile"], restarts=o["restarts"],
                    spread=o["spread"], devices=n_dev, time_budget=o["budget"],
                    smooth_quantizer=o["grad_quantizer"] == "noise", validate_every=o["validate_every"],
-                   rho=o["penalty"], requirements_from=int(o["require_start"] * o["iterations"]) if reqs else 0)
+                   rho=o["penalty"], requirements_from=int(o["require_start"] * o["iterations"]) if reqs else 0,
+                   risk_from=int(o["risk_start"] * o["iterations"]), prune_at=o["prune_at"])
     t_tune = time.perf_counter() - t0
     h = res.history
     say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {t_tune:.0f} s; best validation risk "
@@ -389,7 +393,8 @@ def check_options(o: dict) -> None:
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
             raise ValueError(f"--{name.replace('_', '-')} = {v!r} must be an integer >= {low}")
     for name, low in (("realizations", 1), ("test_realizations", 0), ("iterations", 1), ("patience", 0),
-                      ("final_iterations", 0), ("restarts", 1), ("block", 0), ("validate_every", 1)):
+                      ("final_iterations", 0), ("restarts", 1), ("block", 0), ("validate_every", 1),
+                      ("prune_at", 0)):
         integer(name, low)
     if o["val_realizations"] is not None:
         integer("val_realizations", 1)
@@ -412,8 +417,9 @@ def check_options(o: dict) -> None:
         raise ValueError(f"--optimizer = {o['optimizer']!r} is unknown (allowed: {', '.join(OPTIMIZERS)})")
     if o["grad_quantizer"] not in ("noise", "round"):
         raise ValueError(f"--grad-quantizer = {o['grad_quantizer']!r} is unknown (allowed: noise, round)")
-    if not (isinstance(o["require_start"], (int, float)) and 0 <= o["require_start"] < 1):
-        raise ValueError(f"--require-start = {o['require_start']!r} must be in [0, 1)")
+    for name in ("require_start", "risk_start"):
+        if not (isinstance(o[name], (int, float)) and 0 <= o[name] < 1):
+            raise ValueError(f"--{name.replace('_', '-')} = {o[name]!r} must be in [0, 1)")
     if not (0 < o["require_quantile"] <= 1):
         raise ValueError(f"--require-quantile = {o['require_quantile']!r} must be in (0, 1]")
     if o["devices"] != "auto" and not (str(o["devices"]).isdigit() and int(o["devices"]) >= 1):

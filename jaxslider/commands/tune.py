@@ -42,10 +42,14 @@ def register(sub):
                    help="fraction of plants on which each requirement must hold (default %(default)s)")
     p.add_argument("--require-start", type=float, default=d["require_start"], metavar="F",
                    help="fraction of --iterations run on the risk alone before the requirements act (default %(default)s)")
+    p.add_argument("--risk-start", type=float, default=d["risk_start"], metavar="F",
+                   help="fraction of --iterations run on the mean before a tail risk (cvar, worst) takes over (default %(default)s)")
     p.add_argument("--penalty", type=float, default=d["penalty"], metavar="RHO",
                    help="augmented-Lagrangian penalty of the requirements (default %(default)s)")
     p.add_argument("--restarts", type=int, default=d["restarts"], metavar="N",
                    help="starting points run side by side: the start and N - 1 around it (default %(default)s)")
+    p.add_argument("--prune-at", type=int, default=d["prune_at"], metavar="K",
+                   help="after K iterations the worse half of the restarts stop (default %(default)s; 0: never)")
     p.add_argument("--devices", default=d["devices"], metavar="N",
                    help="devices to shard realizations over; results do not depend on it (default %(default)s: "
                         "one CPU device per core)")
@@ -115,7 +119,8 @@ def run(args) -> int:
                    require=tuple(args.require), require_quantile=args.require_quantile, restarts=args.restarts,
                    devices=args.devices, seed=args.seed, test_seed=args.test_seed, budget=args.budget,
                    grad_quantizer=args.grad_quantizer, validate_every=args.validate_every, penalty=args.penalty,
-                   require_start=args.require_start)
+                   require_start=args.require_start, risk_start=args.risk_start,
+                   prune_at=args.prune_at)
     from tuning.job import check_freeze, check_options
     check_freeze(freeze)
     from tuning.risk import parse_requirement, parse_risk
