@@ -233,7 +233,8 @@ def run_gradient(s: dict, budget) -> dict:
     n_grad, n_valid = int((~_isnan(h.train_loss_all)).sum()), int((~_isnan(h.val_loss_all)).sum())
     cost = measure_costs(P) if s.get("measure_costs", True) else dict(gradient=math.nan, validation=math.nan)
     return dict(tuner="gradient", seconds=rep["tuning"]["seconds"], stopped=res.result.stopped,
-                gains=floats(res.gains), train_start=float(h.train_loss[0]), train_best=float(min(h.train_loss)),
+                gains=floats(res.gains), train_start=float(h.train_loss_all[0, 0]),  # restart 0 starts at Table 1
+                train_best=float(min(h.train_loss)),
                 val_best=float(res.result.best_val_loss), val_diverged=rep["tuning"]["validation_diverged"],
                 steps=n_it, step_unit="iterations", gradients=n_grad, forward_evals=0, validations=n_valid,
                 best_step=int(res.result.best_iteration), cost=cost,
