@@ -310,6 +310,8 @@ def test_tuner_refuses_bad_settings(small_problem):
     (["--test-realizations", "-1"], r"--test-realizations = -1"),
     (["--horizon", "0.01", "--settle", "0.05"], r"--settle"),
     (["--resume", "/nonexistent/dir"], r"--resume .*no checkpoint"),
+    (["--risk-start", "1"], r"--risk-start = 1.0 must be in \[0, 1\)"),
+    (["--prune-at", "-1"], r"--prune-at = -1 must be an integer >= 0"),
 ])
 def test_tune_bad_input_is_one_line_exit_2(tmp_path, capsys, args, pattern):
     rc = main(["tune", "--out", str(tmp_path / "g.json"), *args])

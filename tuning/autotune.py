@@ -646,8 +646,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                 hist["gains"][name].append(gains_k[name])
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(train=f"{np.nanmin(loss):.4g}", val=f"{np.nanmin(v_loss + [math.inf]):.4g}", best=f"{state['best_val']:.4g}",
-                                refresh=False)
+                bar.set_postfix(train=f"{np.nanmin(loss):.4g}", val=f"{np.nanmin(v_loss + [math.inf]):.4g}",
+                                best=f"{state['best_val']:.4g}", refresh=False)
             if state["k"] % checkpoint_every == 0:
                 save()
             if callback is not None:
