@@ -48,7 +48,7 @@ class SimConfig:
 
 
 MAX_PERIODS = 2**31 - 1  # lax.scan lengths and period indices are int32
-MAX_SUBSTEPS = 100  # n_substeps is unrolled in the compiled step (plant.rk4_period)
+MAX_SUBSTEPS = 100  # RK4 steps per period (a loop in the compiled step: plant.rk4_period)
 MAX_UNROLL = 100  # lax.scan unroll: the compiled loop body grows with it
 MAX_DELAY = 1000  # as plant.PLANT_SPECS['delay']
 SIGNALS = 20  # float64 values kept per period and run: the Trajectory's 15 and the StepInputs' 5

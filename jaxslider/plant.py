@@ -197,14 +197,19 @@ def rk4_period(p: PlantParams, t0, x, u, dt, n_substeps: int, force_actuator: bo
     h = dt / n_substeps
     stage = derivatives if forward_mode else _stage
     f = lambda t, x: stage(p, t, x, u, force_actuator)
-    for j in range(n_substeps):  # static, unrolled: n_substeps is small
+    def rk4(j, x):  # one RK4 step from t0 + j h
         t = t0 + j * h
         k1 = f(t, x)
         k2 = f(t + 0.5 * h, x + 0.5 * h * k1)
         k3 = f(t + 0.5 * h, x + 0.5 * h * k2)
         k4 = f(t + h, x + h * k3)
-        x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
+        return x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    if n_substeps == 1:
+        return rk4(0, x)
+    # a loop, not unrolled: the rollout's compiled step holds one RK4 step instead of n_substeps,
+    # which halves the tracing and compilation of a tuning gradient and runs no slower (same values
+    # bit for bit; docs/performance.md)
+    return jax.lax.fori_loop(0, n_substeps, rk4, x)
 
 
 def measure(p: PlantParams, y, noise):
