@@ -304,6 +304,17 @@ def _split(tree, R, B):
     return jax.tree.map(lambda a: jnp.asarray(a)[:R * B].reshape((R, B) + a.shape[1:]), tree)
 
 
+# A horizon of at most this many checkpoint blocks is differentiated without checkpointing: its residuals
+# fit in memory (10 blocks of 100 periods x 16 realizations ~ 0.1 GiB, a tenth of 1e4 periods' 971 MiB,
+# docs/performance.md) and its gradient compiles 3-4 s faster (benchmarks/compile_time.py --block).
+SHORT_HORIZON_BLOCKS = 10
+
+
+def _checkpoint_block(block: int, config) -> int:
+    """The rollout checkpoint block [periods] for a stage: `block`, or 0 (none) for a short horizon."""
+    return block if config.n_periods > SHORT_HORIZON_BLOCKS * block else 0
+
+
 @functools.lru_cache(maxsize=64)
 def _jacobian_map(config, objective, fields, block, mesh, chunk):
     """ElementMap of (Terms, jacobian rows) per (gains, plant, key) element; cached per setting."""
@@ -444,7 +455,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
       time_budget: stop after this many seconds [s] of wall time (None: no limit).
       checkpoint_dir: write checkpoint.npz there every `checkpoint_every` iterations, at the end and on
         KeyboardInterrupt; with resume=True an existing checkpoint of the same settings is continued.
-      rollout_checkpoint: block size for `rollout(..., checkpoint_every=)` (memory of long horizons).
+      rollout_checkpoint: block size B for `rollout(..., checkpoint_every=)` (memory of long horizons);
+        a stage of at most SHORT_HORIZON_BLOCKS x B periods is not checkpointed (`_checkpoint_block`).
       callback(k, record): called after iteration k with that iteration's record (dict).
     Returns a `TuneResult`; `history` holds every iteration, including those before a resume.
     """
@@ -506,7 +518,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                                                               _layout(val, rows, mesh, chunk)))
     opt = optimizer if optimizer is not None else default_optimizer(float(learning_rate), iterations)
     metric_fields = _metric_fields(reqs)
-    jac_maps = [_jacobian_map(c, objective, metric_fields, rollout_checkpoint, mesh, chunk) for c, _ in stages]
+    jac_maps = [_jacobian_map(c, objective, metric_fields, _checkpoint_block(rollout_checkpoint, c), mesh, chunk)
+                for c, _ in stages]
     val_map = _terms_map(val_config, objective, mesh, chunk)
     updates = {r: functools.partial(_update, transforms=static_tr, objective=objective, opt=opt, clip_norm=float(clip_norm),
                                     risk=r, reqs=reqs, q=float(quantile), rho=float(rho), fields=metric_fields)
