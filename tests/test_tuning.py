@@ -63,8 +63,10 @@ def test_gradient_matches_central_differences_for_every_gain():
     cfg = dataclasses.replace(cfg, duration=0.03, y0=2e-6)
     obj = Objective(settle=0.01)
     real = realization_set(FIXED, plant, 0, 2)
-    loss = jax.jit(lambda g: batch_loss(g, real, cfg, obj))
-    grad = jax.jit(jax.grad(lambda g: batch_loss(g, real, cfg, obj)))(gains)
+    # one program per loop for both (its value for the differences): half the compilations
+    value_and_grad = lambda c: jax.jit(jax.value_and_grad(lambda g: batch_loss(g, real, c, obj)))
+    vg = value_and_grad(cfg)
+    loss, grad = (lambda g: vg(g)[0]), vg(gains)[1]
     assert isinstance(grad, Gains)
     errors = {}
     unused = {"omega_dob", "omega_eso"}  # the DOB's and the ESO's bandwidths: below, with their observer
@@ -80,9 +82,9 @@ def test_gradient_matches_central_differences_for_every_gain():
     for observer in ("dob", "eso"):  # the same loop with the DOB or the ESO in place of the KLMS
         name = f"omega_{observer}"
         c = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, observer=observer))
-        loss_o = jax.jit(lambda g, c=c: batch_loss(g, real, c, obj))
-        ad = float(getattr(jax.jit(jax.grad(lambda g, c=c: batch_loss(g, real, c, obj)))(gains), name))
-        fd = _fd_plateau(lambda x: float(loss_o(_g(gains, **{name: x}))), float(getattr(gains, name)))
+        vg_o = value_and_grad(c)
+        ad = float(getattr(vg_o(gains)[1], name))
+        fd = _fd_plateau(lambda x: float(vg_o(_g(gains, **{name: x}))[0]), float(getattr(gains, name)))
         assert ad != 0.0, name
         errors[name] = abs(ad - fd) / abs(ad)
     worst = max(errors, key=errors.get)
