@@ -209,31 +209,41 @@ def test_cvar_tuning_lowers_the_tail_it_is_asked_to(tiny):
 # Devices
 
 
-def test_one_and_two_devices_give_the_same_gains_bit_for_bit():
-    script = textwrap.dedent("""
-        import dataclasses, json
-        import jax
-        from jaxslider import get_preset, uncertainty
-        from tuning.autotune import autotune
-        from tuning.objective import Objective
+# the tiny fixture's problem (so this process reuses its compiled gradient with the chatter row), with
+# 3 realizations (padded to 4 on one device, to 8 on two), 2 restarts, a tail risk and a requirement
+DEVICE_RUN = textwrap.dedent("""
+    import dataclasses
+    from jaxslider import get_preset, uncertainty
+    from tuning.autotune import autotune
+    from tuning.objective import Objective
+
+    def device_run(devices):
         gains, plant, cfg = get_preset("realistic")
-        cfg = dataclasses.replace(cfg, duration=0.02)
-        kw = dict(n_train=3, n_val=3, seed=2, iterations=3, objective=Objective(settle=0.005), patience=0,
-                  progress=False, spec=uncertainty.default_spec("realistic"), restarts=2, risk="cvar:0.5",
-                  requirements=["max_error<=1e-8"])
-        out = {}
-        for d in (1, 2):
-            r = autotune(gains, plant, cfg, devices=d, **kw)
-            out[d] = dict(gains=[float(x).hex() for x in r.gains], val=float(r.best_val_loss).hex(),
-                          train=[float(x).hex() for x in r.history.train_loss_all.ravel()])
-        print(json.dumps(dict(devices=len(jax.devices()), runs=out)))
+        cfg = dataclasses.replace(cfg, duration=0.03)
+        r = autotune(gains, plant, cfg, n_train=3, n_val=3, seed=1, iterations=3, objective=Objective(settle=0.005),
+                     patience=0, progress=False, spec=uncertainty.default_spec("realistic"), learning_rate=0.1,
+                     restarts=2, risk="cvar:0.5", requirements=["chatter<=1e-6"], devices=devices)
+        return dict(gains=[float(x).hex() for x in r.gains], val=float(r.best_val_loss).hex(),
+                    train=[float(x).hex() for x in r.history.train_loss_all.ravel()])
+""")
+
+
+def test_one_and_two_devices_give_the_same_gains_bit_for_bit(tiny):
+    """One device in this process, two forced CPU devices in a child process: the same gains, best
+    validation and training risks bit for bit."""
+    space = {}
+    exec(DEVICE_RUN, space)
+    one = space["device_run"](1)
+    script = DEVICE_RUN + textwrap.dedent("""
+        import json, jax
+        print(json.dumps(dict(devices=len(jax.devices()), run=device_run(2))))
     """)
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     p = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     res = json.loads(p.stdout.strip().splitlines()[-1])
     assert res["devices"] == 2
-    assert res["runs"]["1"] == res["runs"]["2"]
+    assert res["run"] == one
 
 
 def test_requirements_wait_for_requirements_from(tiny):
