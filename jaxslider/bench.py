@@ -73,7 +73,7 @@ class Settings:
 
 
 FULL = Settings()
-QUICK = Settings(rollout_duration=0.2, repeat=3, mc_duration=0.01, mc_batches=(16, 64), mc_repeat=2,
+QUICK = Settings(rollout_duration=0.2, repeat=3, mc_duration=0.01, mc_batches=(16,), mc_repeat=2,
                  numpy_periods=300, realtime_steps=2000, grad_duration=0.06, grad_realizations=2,
                  grad_block=30, grad_repeat=2, fd_duration=0.06, fd_realizations=2, grad_subprocesses=False)
 # (the tuning loss needs a horizon past its 0.05 s settling window)
