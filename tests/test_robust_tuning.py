@@ -151,10 +151,11 @@ def test_smoothed_loss_gradient_matches_central_differences(realistic_short):
     cfg = dataclasses.replace(cfg, duration=0.05)
     obj = Objective(settle=0.01)
     smooth = Realizations(smooth_quantiser(real.plants), real.keys)
-    loss = jax.jit(lambda g: jnp.mean(batch_terms(g, smooth, cfg, obj).loss))
-    grad = jax.jit(jax.grad(lambda g: jnp.mean(batch_terms(g, smooth, cfg, obj).loss)))(gains)
+    # one program for both (its value for the differences)
+    vg = jax.jit(jax.value_and_grad(lambda g: jnp.mean(batch_terms(g, smooth, cfg, obj).loss)))
+    grad = vg(gains)[1]
     for name in ("p4", "p5", "K1", "G2", "sigma"):
-        fd = _fd_plateau(lambda x: float(loss(_g(gains, **{name: x}))), float(getattr(gains, name)))
+        fd = _fd_plateau(lambda x: float(vg(_g(gains, **{name: x}))[0]), float(getattr(gains, name)))
         ad = float(getattr(grad, name))
         assert abs(ad - fd) <= 1e-4 * abs(ad), (name, ad, fd)
 
@@ -175,7 +176,8 @@ def tiny():
 
 def test_a_requirement_that_holds_leaves_the_optimum_unchanged(tiny):
     gains, plant, cfg, kw, free = tiny
-    loose = autotune(gains, plant, cfg, requirements=["rms<=1e-3"], **kw)
+    # chatter, as the tests below: one compiled gradient with its row for all of them
+    loose = autotune(gains, plant, cfg, requirements=["chatter<=1e3"], **kw)
     assert loose.feasible and loose.multipliers == (0.0,) and loose.best_iteration == free.best_iteration
     for name in gains._fields:
         assert float(getattr(loose.gains, name)) == pytest.approx(float(getattr(free.gains, name)), rel=1e-9), name
