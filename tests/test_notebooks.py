@@ -78,10 +78,7 @@ def run_quick(path, tmp_path, jax_cache):
     work.mkdir()
     env = dict(os.environ)
     env.pop("MPLBACKEND", None)  # the kernel's inline backend must draw the figures
-    # every program goes to the shared cache, the many small ones too (JAX's default keeps only those that
-    # took >= 1 s to compile)
     env.update(JAXSLIDER_QUICK="1", JAXSLIDER_WORKDIR=str(work), JAX_COMPILATION_CACHE_DIR=str(jax_cache),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
                PYTHONPATH=os.pathsep.join([str(ROOT)] + [p for p in [env.get("PYTHONPATH")] if p]))
     before = sorted(p.name for p in NB_DIR.iterdir())
     client = nbclient.NotebookClient(nb, kernel_name="python3", timeout=CELL_TIMEOUT, allow_errors=False,
