@@ -207,8 +207,8 @@ def rk4_period(p: PlantParams, t0, x, u, dt, n_substeps: int, force_actuator: bo
     if n_substeps == 1:
         return rk4(0, x)
     # a loop, not unrolled: the rollout's compiled step holds one RK4 step instead of n_substeps,
-    # which halves the tracing and compilation of a tuning gradient and runs no slower (same values
-    # bit for bit; docs/performance.md)
+    # which halves the tracing and compilation of a tuning gradient and runs no slower (the same
+    # values; the reverse pass rounds differently in the last bits: docs/performance.md)
     return jax.lax.fori_loop(0, n_substeps, rk4, x)
 
 
