@@ -333,10 +333,13 @@ def _gains_of(z, *, transforms):
 
 
 @functools.partial(jax.jit, static_argnames=("transforms", "objective", "opt", "clip_norm", "risk", "reqs", "q", "rho",
-                                              "fields"))
-def _update(z, opt_state, lam, scale, on, terms, jac, *, transforms, objective, opt, clip_norm, risk, reqs, q, rho, fields):
-    """From the (R, B) terms and jacobian rows of every restart: (z', opt_state', risk (R,), constraints (R, m),
-    |grad_z| (R,), diverged (R,)). One program whatever the number of devices (parallel.py)."""
+                                              "fields", "shape"))
+def _update(z, opt_state, lam, scale, on, terms, jac, *, transforms, objective, opt, clip_norm, risk, reqs, q, rho, fields,
+            shape):
+    """From the elements' terms and jacobian rows, the first R x B of them restart-major (shape = (R, B)):
+    (z', opt_state', risk (R,), constraints (R, m), |grad_z| (R,), diverged (R,)). One program whatever
+    the number of devices (parallel.py)."""
+    terms, jac = _split(terms, *shape), _split(jac, *shape)
     tr = dict(transforms)
     f = risk_value(terms.loss, risk)
     c = _constraints(terms, reqs, objective, q)
@@ -367,9 +370,10 @@ def _update(z, opt_state, lam, scale, on, terms, jac, *, transforms, objective, 
     return z_new, opt_state, f, c, norm, jnp.sum(terms.diverged, axis=1)
 
 
-@functools.partial(jax.jit, static_argnames=("objective", "risk", "reqs", "q"))
-def _val_reduce(terms, *, objective, risk, reqs, q):
-    """(risk (R,), constraints (R, m), diverged (R,)) of the (R, B) validation terms."""
+@functools.partial(jax.jit, static_argnames=("objective", "risk", "reqs", "q", "shape"))
+def _val_reduce(terms, *, objective, risk, reqs, q, shape):
+    """(risk (R,), constraints (R, m), diverged (R,)) of the validation elements' terms (shape = (R, B))."""
+    terms = _split(terms, *shape)
     return risk_value(terms.loss, risk), _constraints(terms, reqs, objective, q), jnp.sum(terms.diverged, axis=1)
 
 
@@ -530,24 +534,27 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         """One step of the running restarts `rows`: (z', opt_state') of all R (the others unchanged)
         and the (R,) risk, (R, m) constraints, |grad|, diverged count (NaN, inf, -1 for the others)."""
         lay, ix = layouts(rows)[0], np.asarray(rows)
-        sub = lambda t: jax.tree.map(lambda a: a[ix], t)
+        sub = lambda t: jax.tree.map(lambda a: np.asarray(a)[ix], t)
         terms, jac = jac_maps[stage_of[k]](lay.gains(_gains_of(z, transforms=static_tr)), lay.plants, lay.keys)
         z_n, opt_n, f, c, norm, ndiv = updates[risk if k >= risk_from else parse_risk("mean")](
-            sub(z), sub(opt_state), lam[ix], scale[ix], on, _split(terms, lay.R, lay.B), _split(jac, lay.R, lay.B))
-        put = lambda full, part: jax.tree.map(lambda a, b: a.at[ix].set(b), full, part)
+            sub(z), sub(opt_state), lam[ix], scale[ix], on, terms, jac, shape=(lay.R, lay.B))
+        put = lambda full, part: jax.tree.map(lambda a, b: _put(a, ix, b), full, part)
         return (put(z, z_n), put(opt_state, opt_n), _spread(f, ix, R, math.nan), _spread(c, ix, R, math.inf),
                 _spread(norm, ix, R, math.nan), _spread(ndiv, ix, R, -1))
 
     def val_eval(rows, z):
         lay, ix = layouts(rows)[1], np.asarray(rows)
         terms = val_map(lay.gains(_gains_of(z, transforms=static_tr)), lay.plants, lay.keys)
-        f, c, ndiv = val_reduce(_split(terms, lay.R, lay.B))
+        f, c, ndiv = val_reduce(terms, shape=(lay.R, lay.B))
         return _spread(f, ix, R, math.nan), _spread(c, ix, R, math.nan), _spread(ndiv, ix, R, -1)
 
     stage_of = np.repeat(np.arange(len(stages)), [k for _, k in stages])
 
-    z = restart_starts(to_unconstrained(start, transforms), transforms, R, float(spread), seed)
-    opt_state = jax.vmap(opt.init)(z)
+    # the loop's bookkeeping (restart selection, step rejection) is on the host in numpy: no small
+    # eager XLA programs to compile in every process
+    z = jax.tree.map(np.asarray, restart_starts(to_unconstrained(start, transforms), transforms, R, float(spread), seed))
+    opt_init = lambda zz: jax.tree.map(np.asarray, _opt_init(zz, opt=opt))
+    opt_state = opt_init(z)
     m = len(reqs)
     state = dict(k=0, best_key=[1, math.inf], best_val=math.inf, best_iter=-1, best_restart=0,
                  best=gains_dict(start), best_c=[math.nan] * m, since=0, stopped="", elapsed=0.0,
@@ -584,17 +591,17 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     try:
         while state["k"] < iterations and not state["stopped"]:
             k = state["k"]
-            gains_k = _gains_lists(jax.vmap(lambda zz: from_unconstrained(zz, transforms))(z))
-            lam = jnp.asarray(state["lam"], jnp.float64).reshape(R, m)
-            scale = jnp.asarray(state["scale"], jnp.float64)
+            gains_k = _gains_lists(_gains_of(z, transforms=static_tr))
+            lam = np.asarray(state["lam"], np.float64).reshape(R, m)
+            scale = np.asarray(state["scale"], np.float64)
             on = k >= requirements_from
             if k == risk_from > 0:  # the tail risk starts from here: a new loss, so a fresh memory and step
-                opt_state = jax.vmap(opt.init)(z)
+                opt_state = opt_init(z)
                 z_good = z
                 state.update(best_train=[math.inf] * R, scale=[1.0] * R)
             rows = tuple(state["running"])
             z_new, opt_new, loss, c_tr, gnorm, ndiv = train_step(k, rows, z, opt_state, lam, scale,
-                                                                 jnp.asarray(float(on)))
+                                                                 np.float64(on))
             v_loss, v_c, v_div = [math.nan] * R, np.full((R, m), np.nan), [-1] * R
             validated = k % validate_every == 0
             if validated:
@@ -677,7 +684,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     gains_type = type(gains0)
     to_gains = lambda d: gains_type(**{k: jnp.asarray(d[k], jnp.float64) for k in fields})
     r = state["best_restart"]
-    final = from_unconstrained(jax.tree.map(lambda a: a[r], z), transforms)
+    final = jax.tree.map(lambda a: jnp.asarray(a[r]), _gains_of(z, transforms=static_tr))
     best_c = tuple(float(c) for c in state["best_c"])
     return TuneResult(gains=to_gains(state["best"]), best_val_loss=state["best_val"], best_iteration=state["best_iter"],
                       final_gains=final, history=_history_arrays(hist, r, m), stopped=state["stopped"], free=free,
@@ -694,13 +701,26 @@ def _spread(x, ix, R: int, fill) -> np.ndarray:
 
 
 def _select(mask, a, b):
-    """Per restart (leading axis R): a where mask, else b."""
-    m = jnp.asarray(mask)
-    return jax.tree.map(lambda x, y: jnp.where(m.reshape((-1,) + (1,) * (jnp.ndim(x) - 1)), x, y), a, b)
+    """Per restart (leading axis R): a where mask, else b (numpy)."""
+    m = np.asarray(mask)
+    return jax.tree.map(lambda x, y: np.where(m.reshape((-1,) + (1,) * (np.ndim(x) - 1)), x, y), a, b)
+
+
+def _put(full, ix, part) -> np.ndarray:
+    """A numpy copy of `full` with the rows ix set to `part`."""
+    out = np.array(full)
+    out[ix] = np.asarray(part)
+    return out
+
+
+@functools.partial(jax.jit, static_argnames=("opt",))
+def _opt_init(z, *, opt):
+    """The optimizer's state of each restart ((R,) z leaves), one program."""
+    return jax.vmap(opt.init)(z)
 
 
 def _stack(a, b):
-    return jax.tree.map(lambda x, y: jnp.stack([x, y]), a, b)
+    return jax.tree.map(lambda x, y: np.stack([x, y]), a, b)
 
 
 def _unstack(t):
