@@ -10,3 +10,23 @@ import jaxslider  # noqa: F401  first: it puts its loop option in XLA_FLAGS, whi
 import jax
 
 jax.devices()  # start JAX now: later requests for more CPU devices have no effect in this process
+
+
+# Seconds each file took on this 2-core machine (`pytest --durations=0`, sum of its tests' setup,
+# call and teardown, at b605a29; approximate, compile-bound). The parallel workers take whole files
+# (--dist loadfile) in the collection order (--no-loadscope-reorder), and this puts the heaviest
+# first (longest processing time first): otherwise xdist orders files by their number of tests, which
+# left the 3-test notebook file (120 s) and the 1-test identify notebook (60 s) to run last, on one
+# worker, while the other had nothing left. A file not listed counts 0 and keeps its place after these.
+FILE_SECONDS = {
+    "test_tuning.py": 167, "test_robust_tuning.py": 144, "test_notebooks.py": 122, "test_study.py": 79,
+    "test_realtime.py": 69, "test_notebook_identify.py": 58, "test_robustness.py": 55, "test_loop.py": 38,
+    "test_bench.py": 36, "test_fuzz.py": 36, "test_observers.py": 35, "test_identify.py": 34,
+    "test_export_c.py": 29, "test_excite.py": 28, "test_lbfgs.py": 28, "test_plant.py": 21,
+    "test_ideal_model.py": 18, "test_stage.py": 13, "test_cli_simulate.py": 11, "test_reference.py": 10,
+    "test_kernel.py": 9, "test_cli_export.py": 9, "test_explore.py": 20,
+}
+
+
+def pytest_collection_modifyitems(items):
+    items.sort(key=lambda item: -FILE_SECONDS.get(item.path.name, 0))  # stable: each file keeps its order
