@@ -4,7 +4,7 @@ the same wall-clock budget, on the same loss and realizations, held-out results 
     python benchmarks/tune_vs_gradient_free.py                         # the full comparison (minutes)
     python benchmarks/tune_vs_gradient_free.py --quick                 # smoke run (tiny problem, 5 s budget)
     python benchmarks/tune_vs_gradient_free.py --budget 120 --tuners gradient,cma --json out.json
-    pip install -e '.[bench]'                                          # cma and optuna
+    pip install -e '.[bench]'                                          # optuna (cma is a dependency)
 
 The problem is the one `jaxslider tune` solves with its defaults (`tuning.tune`, preset realistic,
 its default uncertainty spec): the same training realizations (`realization_set(spec, plant,
@@ -16,7 +16,10 @@ seed, N, TRAIN)`, N = `tuning.job.DEFAULTS['realizations']`, 16), quantiser repl
 Tuners:
     gradient  `tuning.tune(...)` with its defaults (Adam, 150 iterations, patience 40), no held-out
               evaluation of its own (test_realizations=0)
-    cma       `cma.CMAEvolutionStrategy(z0, 0.3, {'seed': seed + 1, 'verbose': -9})`, default
+    hybrid    `tuning.tune(..., explore=40)`: 40 generations of CMA-ES (tuning/explore.py, as the cma tuner
+              below, on the same training loss), then the gradient tuner with its defaults from the
+              best point found, inside the same budget (`--explore G` sets the generations)
+    cma       `tuning.explore.CMASearch`: `cma.CMAEvolutionStrategy(z0, 0.3, {'seed': seed + 1, 'verbose': -9})`, default
               population (4 + 3 ln 16 = 12), ask/tell; if it stops before the budget it restarts
               from its best point with twice the population (IPOP) -- cma's seed 0 means "the clock",
               hence seed + 1
@@ -69,15 +72,14 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-TUNERS = ("gradient", "cma", "optuna")
+TUNERS = ("gradient", "hybrid", "cma", "optuna")
 PRESET = "realistic"
 # the problem of `jaxslider tune`'s defaults (tuning.job.DEFAULTS: 16 realizations, 0.5 s, settle 0.05 s,
 # chatter weight 0.1, risk mean); --quick: a smoke run that finishes in seconds
 FULL = dict(duration=None, horizon=None, realizations=None, settle=None, chatter_weight=None, budget="auto",
-            held_out=256)
+            held_out=256, explore=40)
 QUICK = dict(duration=0.05, horizon=0.02, realizations=2, settle=0.005, chatter_weight=0.1, budget=5.0,
-             held_out=8)
-CMA_SIGMA0 = 0.3
+             held_out=8, explore=3)
 OPTUNA_BOX = 3.0  # half-width of optuna's search box around z0, per unconstrained coordinate
 VALIDATE_EVERY = 12  # candidates between validations of a gradient-free tuner's best-so-far (CMA's popsize at d = 16)
 
@@ -219,24 +221,29 @@ def floats(gains) -> dict:
 # Tuners (each in its own process by default)
 
 
-def run_gradient(s: dict, budget) -> dict:
-    """`tuning.tune` with its defaults on this problem; then (outside the budget) what a gradient and
-    a validation cost in forward-equivalents."""
+def run_gradient(s: dict, budget, explore: int = 0) -> dict:
+    """`tuning.tune` with its defaults on this problem (with explore > 0: that many CMA-ES generations
+    first, the hybrid); then (outside the budget, gradient alone) what a gradient and a validation cost
+    in forward-equivalents."""
     P = problem(s)
     from tuning import tune
     res = tune(PRESET, setup_done=(P["gains0"], P["plant"], P["cfg"]), seed=s["seed"], realizations=s["realizations"],
                horizon=s["horizon"], settle=s["settle"], chatter_weight=s["chatter_weight"], test_realizations=0,
-               devices=s["devices"], budget=None if budget is None else float(budget), progress=False, log=log)
+               devices=s["devices"], budget=None if budget is None else float(budget), explore=explore, progress=False,
+               log=log)
     h, rep = res.result.history, res.report
     n_it = int(len(h.iteration))
     # a gradient (and a validation) per running restart and iteration: NaN marks a pruned restart
     n_grad, n_valid = int((~_isnan(h.train_loss_all)).sum()), int((~_isnan(h.val_loss_all)).sum())
-    cost = measure_costs(P) if s.get("measure_costs", True) else dict(gradient=math.nan, validation=math.nan)
-    return dict(tuner="gradient", seconds=rep["tuning"]["seconds"], stopped=res.result.stopped,
+    cost = measure_costs(P) if s.get("measure_costs", True) and not explore else dict(gradient=math.nan,
+                                                                                       validation=math.nan)
+    ex = rep["tuning"].get("explore") or {}
+    return dict(tuner="hybrid" if explore else "gradient", seconds=rep["tuning"]["seconds"], stopped=res.result.stopped,
                 gains=floats(res.gains), train_start=float(h.train_loss_all[0, 0]),  # restart 0 starts at Table 1
                 train_best=float(min(h.train_loss)),
                 val_best=float(res.result.best_val_loss), val_diverged=rep["tuning"]["validation_diverged"],
-                steps=n_it, step_unit="iterations", gradients=n_grad, forward_evals=0, validations=n_valid,
+                steps=n_it, step_unit="iterations", gradients=n_grad, forward_evals=ex.get("evaluations", 0),
+                validations=n_valid, explore=ex or None,
                 best_step=int(res.result.best_iteration), cost=cost,
                 history=dict(elapsed=h.elapsed.tolist(), train=h.train_loss.tolist(), val=h.val_loss.tolist()))
 
@@ -281,30 +288,6 @@ class _Search:
     """ask() -> list of z rows; tell(rows, losses)."""
 
 
-class CMASearch(_Search):
-    def __init__(self, z0, seed):
-        import cma
-        self.cma, self.seed, self.popsize, self.restarts = cma, seed, None, 0
-        self.es = cma.CMAEvolutionStrategy(z0, CMA_SIGMA0, {"seed": seed + 1, "verbose": -9})
-        self.popsize = self.es.popsize
-        self.best = (math.inf, list(z0))
-
-    def ask(self):
-        if self.es.stop():  # IPOP restart from the best point: the budget is not left unused
-            self.restarts += 1
-            self.popsize *= 2
-            self.es = self.cma.CMAEvolutionStrategy(self.best[1], CMA_SIGMA0, {
-                "seed": self.seed + 1 + self.restarts, "verbose": -9, "popsize": self.popsize})
-        self.rows = self.es.ask()
-        return [list(map(float, r)) for r in self.rows]
-
-    def tell(self, rows, losses):
-        self.es.tell(self.rows, [float(v) for v in losses])
-        for r, v in zip(rows, losses):
-            if v < self.best[0]:
-                self.best = (float(v), r)
-
-
 class OptunaSearch(_Search):
     def __init__(self, z0, seed, names, batch):
         import warnings
@@ -339,6 +322,7 @@ def run_gradient_free(name: str, s: dict, budget: float) -> dict:
     fwd, val = BatchLoss(P, train, P["cfg_train"]), BatchLoss(P, P["val"], P["cfg_val"])
     z0 = z_vector(P)
     if name == "cma":
+        from tuning.explore import CMASearch
         search = CMASearch(z0, s["seed"])
     else:  # candidates per batch: enough to fill one group of devices x chunk elements
         search = OptunaSearch(z0, s["seed"], list(P["free"]), max(1, -(-fwd.mesh.devices.size * fwd.chunk // fwd.B)))
@@ -400,8 +384,8 @@ def run_gradient_free(name: str, s: dict, budget: float) -> dict:
 
 
 def run_tuner(name: str, s: dict, budget) -> dict:
-    if name == "gradient":
-        return run_gradient(s, budget)
+    if name in ("gradient", "hybrid"):
+        return run_gradient(s, budget, explore=s["explore"] if name == "hybrid" else 0)
     return run_gradient_free(name, s, float(budget))
 
 
@@ -444,11 +428,15 @@ def held_out(s: dict, results: dict) -> dict:
                                               P["cfg"]))
     t0 = time.perf_counter()
     study, _ = robustness.run_study(confs, P["plant"], P["spec"], s["held_out"], s["test_seed"], n_devices=P["n_dev"])
+    from tuning.job import held_out_terms, settled_rms_stats
+    settled = held_out_terms([c.gains for c in confs], P["plant"], P["cfg"], P["spec"], None, s["test_seed"],
+                             s["held_out"], P["n_dev"], P["obj"])
     out = {}
-    for name, c in study["configurations"].items():
+    for (name, c), t in zip(study["configurations"].items(), settled):
         out[name] = {k: c[k] for k in ("tracking_rms", "max_abs_error", "max_abs_voltage", "saturated_fraction",
                                        "diverged_fraction", "n_diverged")}
         out[name]["n_saturated"] = int(round(c["saturated_fraction"] * s["held_out"]))
+        out[name]["tracking_rms_settled"] = settled_rms_stats(t)  # after the loss's settling window
     return dict(count=s["held_out"], seed=s["test_seed"], duration_s=P["cfg"].duration, seconds=time.perf_counter() - t0,
                 configurations=out)
 
@@ -461,17 +449,19 @@ def fwd_equivalents(r: dict, cost: dict) -> float:
 def table(results: dict, held: dict, cost: dict) -> list[str]:
     nm = lambda v: "-" if v is None else f"{v * 1e9:.1f}"
     lines = ["| tuner | wall s | loss evaluations | fwd-eq total | training loss start → best | validation best | "
-             "held-out RMS mean / p95 / p99 / max [nm] | saturated / diverged |",
-             "|---|---|---|---|---|---|---|---|"]
+             "held-out RMS mean / p95 / p99 / max [nm] | the same after settling | saturated / diverged |",
+             "|---|---|---|---|---|---|---|---|---|"]
     n = held["count"]
     rows = [("Table 1", None, "table1")] + [(k, r, k) for k, r in results.items()]
     for label, r, key in rows:
         h = held["configurations"][key]
         t = h["tracking_rms"]
-        stats = f"{nm(t['mean'])} / {nm(t['p95'])} / {nm(t['p99'])} / {nm(t['max'])}"
+        ts = h["tracking_rms_settled"]
+        stats = (f"{nm(t['mean'])} / {nm(t['p95'])} / {nm(t['p99'])} / {nm(t['max'])} | "
+                 f"{nm(ts['mean'])} / {nm(ts['p95'])} / {nm(ts['p99'])} / {nm(ts['max'])}")
         sd = f"{h['n_saturated']} / {h['n_diverged']} of {n}"
         if r is None:
-            lines.append(f"| {label} | - | - | - | - | - | {stats} | {sd} |")
+            lines.append(f"| {label} | - | - | - | - | - | {stats} | {sd} |")  # stats: two cells
             continue
         if r["gradients"]:
             evals = (f"{_n(r['gradients'], 'gradient')} (× {cost.get('gradient', math.nan):.2f} fwd-eq) "
@@ -489,15 +479,19 @@ def _n(k: int, word: str) -> str:
 
 
 def ratios(held: dict, results: dict) -> dict:
+    """{'a / b': {statistic: a's / b's}} of held-out tracking RMS, for a in gradient, hybrid and every other b."""
     out = {}
-    if "gradient" not in results:
-        return out
-    g = held["configurations"]["gradient"]["tracking_rms"]
-    for k in results:
-        if k == "gradient":
+    for a in ("gradient", "hybrid"):
+        if a not in results:
             continue
-        o = held["configurations"][k]["tracking_rms"]
-        out[k] = {q: (g[q] / o[q] if g[q] is not None and o[q] else None) for q in ("mean", "p95", "p99", "max")}
+        for k in results:
+            if k == a or (a == "hybrid" and k == "gradient"):
+                continue
+            out[f"{a} / {k}"] = r = {}
+            for metric, prefix in (("tracking_rms", ""), ("tracking_rms_settled", "settled_")):
+                g, o = held["configurations"][a][metric], held["configurations"][k][metric]
+                r.update({prefix + q: (g[q] / o[q] if g[q] is not None and o[q] else None)
+                          for q in ("mean", "p95", "p99", "max")})
     return out
 
 
@@ -531,6 +525,8 @@ def parse_args(argv):
     p.add_argument("--seed", type=int, default=0, help="training / validation seed and optimisers' seeds (default 0)")
     p.add_argument("--test-seed", type=int, default=1000, help="held-out seed, as robustness --seed (default 1000)")
     p.add_argument("--tuners", default=",".join(TUNERS), help=f"comma-separated subset of {','.join(TUNERS)}")
+    p.add_argument("--explore", type=int, default=None, metavar="G",
+                   help="CMA-ES generations of the hybrid before its gradient phase (default 40, --quick 3)")
     p.add_argument("--devices", default="auto", help="devices per tuner: 'auto' (one CPU device per core) or N")
     p.add_argument("--json", metavar="FILE", help="write settings, machine, every tuner's run and the held-out study")
     p.add_argument("--quick", action="store_true", help="smoke run: 0.05 s runs, 0.02 s horizon, 2 realizations, "
@@ -565,17 +561,19 @@ def parse_args(argv):
     if a.devices != "auto" and not (a.devices.isdigit() and int(a.devices) >= 1):
         p.error("--devices must be 'auto' or an integer >= 1")
     for t in tuners:
-        if t != "gradient":
+        need = {"cma": "cma", "hybrid": "cma", "optuna": "optuna"}.get(t)
+        if need:
             try:
-                __import__("cma" if t == "cma" else "optuna")
+                __import__(need)
             except ImportError:
-                p.error(f"tuner {t} needs the '{'cma' if t == 'cma' else 'optuna'}' package: pip install -e '.[bench]'")
+                p.error(f"tuner {t} needs the '{need}' package: pip install -e '.[bench]'")
     a.tuner_list, a.budget_value = tuners, budget
     d = tune_defaults()
     pick = lambda k: d[k] if base[k] is None else base[k]
     a.settings = dict(duration=base["duration"], horizon=pick("horizon"), realizations=pick("realizations"),
                       settle=pick("settle"), chatter_weight=pick("chatter_weight"), seed=a.seed,
-                      test_seed=a.test_seed, held_out=held, devices=a.devices, quick=a.quick)
+                      test_seed=a.test_seed, held_out=held, devices=a.devices, quick=a.quick,
+                      explore=base["explore"] if a.explore is None else a.explore)
     return a
 
 
@@ -640,14 +638,16 @@ def main(argv=None) -> int:
         print(line)
     for k, r in rat.items():
         fmt = lambda v: "-" if v is None else f"{v:.2f}"
-        print(f"\ngradient / {k}: mean {fmt(r['mean'])}, p95 {fmt(r['p95'])} (issue 12 goal: both <= 0.67), "
+        print(f"\n{k}: after settling mean {fmt(r['settled_mean'])}, p95 {fmt(r['settled_p95'])}; whole run: "
+              f"mean {fmt(r['mean'])}, p95 {fmt(r['p95'])} (issue 12 goal: both <= 0.67), "
               f"p99 {fmt(r['p99'])}, max {fmt(r['max'])}")
     if a.json:
         from jaxslider.atomic import atomic_write
         doc = dict(format="jaxslider.bench-tuners/1", command=cmd, argv=argv, machine=mach, settings=s,
                    budget_s=T, budget_mode="auto" if a.budget_value == "auto" else "given", cost=cost,
                    tuners=results, held_out=held, ratios=rat,
-                   constants=dict(cma_sigma0=CMA_SIGMA0, optuna_box=OPTUNA_BOX, validate_every=VALIDATE_EVERY,
+                   constants=dict(cma_sigma0=__import__("tuning.explore").explore.CMA_SIGMA0,
+                                  explore_generations=s["explore"], optuna_box=OPTUNA_BOX, validate_every=VALIDATE_EVERY,
                                   tune_defaults={k: (list(v) if isinstance(v, tuple) else v)
                                                  for k, v in tune_defaults().items()}))
         atomic_write(a.json, lambda f: json.dump(doc, f, indent=1))

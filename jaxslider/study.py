@@ -74,7 +74,10 @@ DEFAULT_BUDGET = 60.0  # [s] of tuning per structure
 DEFAULT_REALIZATIONS = 256  # held out, as `jaxslider robustness`
 # the tuner's options a study passes on (the same for every structure); the others keep tune's defaults
 TUNE_OPTIONS = ("realizations", "iterations", "horizon", "risk", "lr", "restarts", "patience", "settle",
-                "chatter_weight", "grad_quantizer", "optimizer")
+                "chatter_weight", "grad_quantizer", "optimizer", "explore")
+# the study tunes each structure by the gradient alone unless explore= is given: `jaxslider tune`'s
+# 40 CMA-ES generations take ~50 s of the default 60 s per structure on a 2-core CPU
+STUDY_EXPLORE = 0
 
 
 def parse_structures(raw) -> list[str]:
@@ -177,7 +180,7 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
     n_train = tune_options.get("realizations", DEFAULTS["realizations"])
     if isinstance(n_train, bool) or not isinstance(n_train, int) or n_train < 1:
         raise ValueError(f"--train-realizations = {n_train!r} must be an integer >= 1")
-    o = {**DEFAULTS, **tune_options, "budget": budget, "devices": devices, "seed": seed}
+    o = {**DEFAULTS, "explore": STUDY_EXPLORE, **tune_options, "budget": budget, "devices": devices, "seed": seed}
     parse_risk(o["risk"])
     check_options(o)
     for name, v, low in (("--realizations", test_realizations, 1), ("--chunk", chunk, 2)):

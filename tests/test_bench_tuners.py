@@ -25,12 +25,14 @@ def test_quick_run_has_a_row_per_tuner(tmp_path):
     assert p.returncode == 0, p.stderr[-3000:]
     rows = [line for line in p.stdout.splitlines() if line.startswith("| ")]
     names = [r.split("|")[1].strip() for r in rows[1:]]
-    assert names == ["Table 1", "gradient", "cma", "optuna"], p.stdout
+    assert names == ["Table 1", "gradient", "hybrid", "cma", "optuna"], p.stdout
     assert p.stdout.startswith("command: ") and "jax " in p.stdout and "nproc " in p.stdout
-    assert "gradient / cma: mean" in p.stdout
+    assert "gradient / cma: after settling mean" in p.stdout and "hybrid / cma: after settling mean" in p.stdout
     doc = json.loads(out.read_text())
-    assert set(doc["tuners"]) == {"gradient", "cma", "optuna"}
-    assert set(doc["held_out"]["configurations"]) == {"table1", "gradient", "cma", "optuna"}
+    assert set(doc["tuners"]) == {"gradient", "hybrid", "cma", "optuna"}
+    assert set(doc["held_out"]["configurations"]) == {"table1", "gradient", "hybrid", "cma", "optuna"}
+    h = doc["tuners"]["hybrid"]  # CMA-ES's generations, then the gradient from their best point
+    assert h["explore"]["generations"] == 3 and h["forward_evals"] == h["explore"]["evaluations"] and h["gradients"] >= 1
     g = doc["tuners"]["gradient"]
     for name in ("cma", "optuna"):  # the gradient-free tuners searched and selected on validation
         r = doc["tuners"][name]

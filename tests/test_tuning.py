@@ -173,6 +173,28 @@ def test_tune_realizations_are_the_uncertainty_specs_draws_and_held_out_is_the_s
         realization_set(spec, plant, 0, 0)
 
 
+def test_held_out_rms_after_settling_is_the_rms_of_each_rollout_after_the_window():
+    """The report's settled statistic against numpy on the plain rollouts of the study's sample."""
+    from tuning.job import held_out_terms, settled_rms_stats
+    from tuning.realizations import study_set
+    gains, plant, cfg = get_preset("realistic")
+    cfg = dataclasses.replace(cfg, duration=0.03)
+    obj, spec, n = Objective(settle=0.005), uncertainty.default_spec("realistic"), 3
+    (terms,) = held_out_terms([gains], plant, cfg, spec, None, 4, n, 1, obj)
+    test = study_set(spec, plant, 4, n)
+    c2 = dataclasses.replace(cfg, max_delay=max(cfg.max_delay, int(np.max(np.asarray(test.plants.delay)))))
+    i0 = math.ceil(obj.settle / cfg.controller.dt - 1e-9)
+    want = []
+    for i in range(n):
+        p = jax.tree.map(lambda a: a[i], test.plants)
+        tr = rollout(gains, p, c2, test.keys[i])
+        e = np.asarray(tr.y) - np.asarray(tr.r)
+        want.append(np.sqrt(np.mean(e[i0:] ** 2)))
+    np.testing.assert_allclose(terms.rms_error, want, rtol=1e-9)
+    st = settled_rms_stats(terms)
+    assert st["mean"] == pytest.approx(np.mean(want), rel=1e-9) and st["max"] == pytest.approx(max(want), rel=1e-9)
+
+
 # ------------------------------------------------------------------------------------------------
 # Unconstrained coordinates
 
@@ -314,6 +336,7 @@ def test_tuner_refuses_bad_settings(small_problem):
     (["--resume", "/nonexistent/dir"], r"--resume .*no checkpoint"),
     (["--risk-start", "1"], r"--risk-start = 1.0 must be in \[0, 1\)"),
     (["--prune-at", "-1"], r"--prune-at = -1 must be an integer >= 0"),
+    (["--explore", "-1"], r"--explore = -1 must be an integer >= 0"),
 ])
 def test_tune_bad_input_is_one_line_exit_2(tmp_path, capsys, args, pattern):
     rc = main(["tune", "--out", str(tmp_path / "g.json"), *args])

@@ -248,6 +248,7 @@ class TuneResult(NamedTuple):
     feasible: bool = True  # every requirement met on validation by `gains` (True without requirements)
     val_constraints: tuple = ()  # c of each requirement on validation at `gains`
     multipliers: tuple = ()  # final multipliers of the selected restart, one per requirement
+    explored: dict | None = None  # the CMA-ES phase's record (explore.explore), None without one
 
 
 def _history_arrays(h: dict, r: int, m: int) -> History:
@@ -400,6 +401,32 @@ def _layout(real: Realizations, rows: tuple, mesh, chunk: int) -> _Layout:
                    np.repeat(np.asarray(rows), B)[idx], R, B)
 
 
+def _explore(z0, transforms, static_tr, real: Realizations, config, objective, risk, mesh, chunk, generations: int,
+             sigma0: float, seed: int, log):
+    """(z0 moved to the best point of `generations` of CMA-ES on the risk over `real` at `config`,
+    record) (tuning/explore.py). Candidates are evaluated as one batch of (candidate x realization)
+    elements, as the validation is."""
+    from .explore import CMASearch, explore
+    free = [k for k in z0._fields if k in transforms]
+    B = int(np.shape(real.keys)[0])
+    fmap = _terms_map(config, objective, mesh, chunk)
+    reduce = functools.partial(_val_reduce, objective=objective, risk=risk, reqs=(), q=1.0)
+    lay = functools.lru_cache(maxsize=None)(lambda n: _layout(real, tuple(range(n)), mesh, chunk))
+
+    def rows_z(rows):
+        cols = dict(zip(free, np.asarray(rows, np.float64).T))
+        return type(z0)(**{k: cols[k] if k in cols else np.full(len(rows), float(v)) for k, v in z0._asdict().items()})
+
+    def risk_rows(rows):
+        L = lay(len(rows))
+        terms = fmap(L.gains(_gains_of(rows_z(rows), transforms=static_tr)), L.plants, L.keys)
+        return reduce(terms, shape=(len(rows), B))[0]
+
+    best, record = explore(risk_rows, CMASearch([float(getattr(z0, k)) for k in free], seed, sigma0), generations, log)
+    z_best = project(jax.tree.map(lambda a: jnp.asarray(a[0]), rows_z([best])), transforms)
+    return z_best, record
+
+
 def restart_starts(z0, transforms, restarts: int, spread: float, seed: int):
     """(R,)-leaf z: z0 first, then R - 1 draws z0 + spread * N(0, 1) on the free gains (seed's stream 7)."""
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 7)
@@ -424,7 +451,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
              rho: float = 1.0, restarts: int = 1, spread: float = 0.5, stages=None, val_config=None,
              devices="auto", chunk: int = parallel.DEFAULT_CHUNK, smooth_quantizer: bool = True,
              time_budget: float | None = None, requirements_from: int = 0, risk_from: int = 0,
-             prune_at: int = 0) -> TuneResult:
+             prune_at: int = 0, explore: int = 0, explore_sigma: float = 0.3, log=None) -> TuneResult:
     """Tune `gains0` (a NamedTuple of scalar gains) by gradient descent on `objective`.
 
     Args:
@@ -448,6 +475,10 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         the realizations, by an augmented Lagrangian of penalty `rho` (risk.py), from iteration
         `requirements_from` on (before it the risk alone is minimised and patience does not count).
       restarts, spread: R starting points, gains0 and R - 1 drawn around it (`restart_starts`).
+      explore: generations of CMA-ES (tuning/explore.py, initial step explore_sigma [z units]) on the
+        first stage's training risk (the mean before risk_from; requirements not included), forward
+        only, before the gradient: its best point replaces gains0 as the restarts' centre (0: none).
+        Its seconds count in time_budget and the history's elapsed; a resumed run does not repeat it.
       prune_at: after this many iterations (0: never) the worse half of the restarts (ordered by
         their own best validation, as the selection orders them) stop; their rollouts are no longer
         computed, so each later iteration costs half as much. Once only: a second halving picked
@@ -550,9 +581,18 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
 
     stage_of = np.repeat(np.arange(len(stages)), [k for _, k in stages])
 
+    path = os.path.join(checkpoint_dir, CHECKPOINT_FILE) if checkpoint_dir else None
+    resuming = bool(path and resume and os.path.exists(path))
+    t_explore = time.perf_counter()
+    z0 = to_unconstrained(start, transforms)
+    explored = None
+    if explore and not resuming:
+        z0, explored = _explore(z0, transforms, static_tr, grad_train, stages[0][0], objective,
+                                risk if risk_from == 0 else parse_risk("mean"), mesh, chunk, explore, explore_sigma,
+                                seed, log)
     # the loop's bookkeeping (restart selection, step rejection) is on the host in numpy: no small
     # eager XLA programs to compile in every process
-    z = jax.tree.map(np.asarray, restart_starts(to_unconstrained(start, transforms), transforms, R, float(spread), seed))
+    z = jax.tree.map(np.asarray, restart_starts(z0, transforms, R, float(spread), seed))
     opt_init = lambda zz: jax.tree.map(np.asarray, _opt_init(zz, opt=opt))
     opt_state = opt_init(z)
     m = len(reqs)
@@ -560,17 +600,19 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                  best=gains_dict(start), best_c=[math.nan] * m, since=0, stopped="", elapsed=0.0,
                  lam=[[0.0] * m for _ in range(R)], scale=[1.0] * R, best_train=[math.inf] * R,
                  best_c_train=[math.inf] * R, rejected=0, running=list(range(R)), best_key_r=[[1, math.inf]] * R)
+    if explored is not None:  # its seconds count in the budget
+        state["elapsed"] = time.perf_counter() - t_explore
     z_good = z  # each restart's last accepted iterate (step rejection)
     hist = empty_history(fields)
     meta = fingerprint(gains0, plant, [repr(c) for c, _ in stages], specs, objective, train, val, freeze, bounds,
                        clip_norm, patience, validate_every, rollout_checkpoint, opt_state,
                        learning_rate if optimizer is None else None)
+    meta.update(explore=int(explore), explore_sigma=float(explore_sigma))
     meta.update(risk=str(risk), requirements=[str(r) for r in reqs], quantile=float(quantile), rho=float(rho),
                 restarts=R, spread=float(spread), val_config=repr(val_config), chunk=chunk,
                 smooth_quantizer=bool(smooth_quantizer),
                 requirements_from=requirements_from, risk_from=risk_from, prune_at=prune_at)
-    path = os.path.join(checkpoint_dir, CHECKPOINT_FILE) if checkpoint_dir else None
-    if path and resume and os.path.exists(path):
+    if resuming:
         pair, opt_state, state, hist = load_checkpoint(path, meta, _stack(z, z), opt_state, fields, state_fresh=state)
         z, z_good = _unstack(pair)
         if state["stopped"] in ("iterations", "budget"):  # a finished run may be given more iterations or time
@@ -689,7 +731,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     return TuneResult(gains=to_gains(state["best"]), best_val_loss=state["best_val"], best_iteration=state["best_iter"],
                       final_gains=final, history=_history_arrays(hist, r, m), stopped=state["stopped"], free=free,
                       best_restart=r, feasible=all(c <= 0 for c in best_c), val_constraints=best_c,
-                      multipliers=tuple(np.asarray(state["lam"]).reshape(R, m)[r].tolist()))
+                      multipliers=tuple(np.asarray(state["lam"]).reshape(R, m)[r].tolist()), explored=explored)
 
 
 def _spread(x, ix, R: int, fill) -> np.ndarray:

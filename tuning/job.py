@@ -32,7 +32,7 @@ DEFAULTS = dict(
     final_horizon=None, final_iterations=0, settle=0.05, chatter_weight=0.1, lr=0.1, patience=20,
     risk="mean", require=(), require_quantile=0.99, restarts=4, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
-    penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="lbfgs", prune_at=10,
+    penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="lbfgs", prune_at=10, explore=40,
 )
 OPTIMIZERS = ("adam", "lbfgs")
 EXIT_INFEASIBLE = 3
@@ -188,7 +188,9 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         augmented Lagrangian), require_start (fraction of the iterations run on the risk alone
         before the requirements act, so they start from that optimum), risk_start (fraction of the
         iterations run on the mean before a tail risk, cvar or worst, takes over from its optimum),
-        prune_at (after this many iterations the worse half of the restarts stop; 0: never).
+        prune_at (after this many iterations the worse half of the restarts stop; 0: never), explore
+        (generations of CMA-ES on the training risk before the gradient, its best point the restarts'
+        centre; 0: none; tuning/explore.py).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
@@ -247,6 +249,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         f"validation realizations over {cfg.duration:g} s; " + (f"Adam lr {o['lr']:g} (cosine decay)" if o["optimizer"] == "adam"
         else f"L-BFGS, first step {o['lr']:g}") + f", {o['restarts']} "
         f"restart(s)" + (f" (halved after {o['prune_at']} iterations)" if o["prune_at"] and o["restarts"] > 1 else "")
+        + (f" around the best of {o['explore']} CMA-ES generations" if o["explore"] else "")
         + f", {n_dev} device(s)")
     t0 = time.perf_counter()
     from jaxslider.baseline import PID_SPECS
@@ -259,7 +262,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                    spread=o["spread"], devices=n_dev, time_budget=o["budget"],
                    smooth_quantizer=o["grad_quantizer"] == "noise", validate_every=o["validate_every"],
                    rho=o["penalty"], requirements_from=int(o["require_start"] * o["iterations"]) if reqs else 0,
-                   risk_from=int(o["risk_start"] * o["iterations"]), prune_at=o["prune_at"])
+                   risk_from=int(o["risk_start"] * o["iterations"]), prune_at=o["prune_at"], explore=o["explore"], log=say)
     t_tune = time.perf_counter() - t0
     h = res.history
     say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {t_tune:.0f} s; best validation risk "
@@ -286,6 +289,8 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                               best_iteration=res.best_iteration, best_restart=res.best_restart,
                               best_validation_risk=res.best_val_loss, feasible_on_validation=res.feasible,
                               validation_realizations=n_val,
+                              explore=None if res.explored is None else {k: v for k, v in res.explored.items()
+                                                                         if k != "trace"},
                               validation_diverged=int(h.val_diverged[res.best_iteration]) if res.best_iteration >= 0
                               else n_val),
                   held_out=held, requirements=requirements, evaluation_seconds=t_eval,
@@ -312,13 +317,38 @@ def _optimizer(o: dict):
     return lbfgs(first_step=float(o["lr"]))
 
 
-def _held_out(gains0, gains, plant, cfg, spec, sampling, test_seed, n, n_dev, obj, reqs, q) -> dict:
-    """Study statistics of Table 1 (before) and tuned (after) gains on the study's sample, and the
-    requirement fractions with the tuning definitions."""
+def held_out_terms(gains_list, plant, cfg, spec, sampling, test_seed, n, n_dev, obj) -> list:
+    """Per-realization `objective.Terms` (numpy, (n,) leaves) of each gains on the study's sample, with
+    the tuning's definitions (window after obj.settle, true quantiser), sharded over n_dev devices
+    by the tuner's own validation program (`autotune._terms_map`: compiled once per setting)."""
     import jax
-    from jaxslider import robustness
-    from .objective import batch_terms
+    from .autotune import _terms_map
     from .realizations import max_delay, study_set
+    test = study_set(spec, plant, test_seed, n, sampling)
+    c2 = dataclasses.replace(cfg, max_delay=max(cfg.max_delay, max_delay(test)))
+    mesh = parallel.make_mesh(n_dev)
+    fmap = _terms_map(c2, obj, mesh, parallel.DEFAULT_CHUNK)
+    idx = parallel.pad_index(n, parallel.padded(n, mesh))
+    plants, keys = jax.tree.map(lambda a: np.asarray(a)[idx], test.plants), np.asarray(test.keys)[idx]
+    out = []
+    for g in gains_list:
+        t = fmap(jax.tree.map(lambda a: np.full(idx.shape, float(a)), g), plants, keys)
+        out.append(jax.tree.map(lambda a: np.asarray(a)[:n], t))
+    return out
+
+
+def settled_rms_stats(terms) -> dict:
+    """The study's statistics (mean, p50, p95, p99, max; robustness.stats, finite values) of the
+    tracking RMS after the settling window [m]."""
+    from jaxslider import robustness
+    return robustness.stats(terms.rms_error)
+
+
+def _held_out(gains0, gains, plant, cfg, spec, sampling, test_seed, n, n_dev, obj, reqs, q) -> dict:
+    """Study statistics of Table 1 (before) and tuned (after) gains on the study's sample, the tracking
+    RMS after the settling window (the tuning loss's window) and the requirement fractions with the
+    tuning definitions."""
+    from jaxslider import robustness
     confs = [robustness.Configuration("before", "starting gains", gains0, cfg),
              robustness.Configuration("after", "tuned gains", gains, cfg)]
     study, _ = robustness.run_study(confs, plant, spec, n, test_seed, n_devices=n_dev, method=sampling)
@@ -329,11 +359,12 @@ def _held_out(gains0, gains, plant, cfg, spec, sampling, test_seed, n, n_dev, ob
                                        "diverged_fraction", "n_diverged")}
     out["count"], out["seed"] = n, test_seed
     out["requirements"] = {}
+    terms = dict(zip(("before", "after"), held_out_terms([gains0, gains], plant, cfg, spec, sampling, test_seed, n,
+                                                         n_dev, obj)))
+    for name, t in terms.items():
+        out[name]["tracking_rms_settled"] = settled_rms_stats(t)
+    out["settle_s"] = obj.settle
     if reqs:
-        test = study_set(spec, plant, test_seed, n, sampling)
-        c2 = dataclasses.replace(cfg, max_delay=max(cfg.max_delay, max_delay(test)))
-        f = jax.jit(lambda g: batch_terms(g, test, c2, obj))
-        terms = {name: jax.tree.map(np.asarray, f(g)) for name, g in (("before", gains0), ("after", gains))}
         for r in reqs:
             out["requirements"][str(r)] = {}
             for name, t in terms.items():
@@ -361,6 +392,12 @@ def format_report(rep: TuneReport) -> str:
                          f"{fmt(h['max_abs_error']['p99'], 14)}"
                          f"{(h['max_abs_voltage']['max'] or math.nan):9.3g}{h['saturated_fraction']:11.3f}"
                          f"{h['n_diverged']:>6d}/{held['count']}")
+        for name in ("before", "after"):
+            t = held[name].get("tracking_rms_settled")
+            if t:
+                lines.append(f"{name:<8}RMS after the {held['settle_s']:g} s settling window (the loss's): mean / p95 / "
+                             f"p99 / max " + " / ".join("-" if t[k] is None else f"{t[k]:.3e}"
+                                                       for k in ("mean", "p95", "p99", "max")) + " m")
     for q in r["requirements"]:
         met = "met" if q["met"] else "NOT met"
         where = (f"held out: {q['held_out_fraction']:.3f} of realizations meet it, their {100 * q['quantile']:g}th "
@@ -394,7 +431,7 @@ def check_options(o: dict) -> None:
             raise ValueError(f"--{name.replace('_', '-')} = {v!r} must be an integer >= {low}")
     for name, low in (("realizations", 1), ("test_realizations", 0), ("iterations", 1), ("patience", 0),
                       ("final_iterations", 0), ("restarts", 1), ("block", 0), ("validate_every", 1),
-                      ("prune_at", 0)):
+                      ("prune_at", 0), ("explore", 0)):
         integer(name, low)
     if o["val_realizations"] is not None:
         integer("val_realizations", 1)

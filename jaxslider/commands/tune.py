@@ -50,6 +50,9 @@ def register(sub):
                    help="starting points run side by side: the start and N - 1 around it (default %(default)s)")
     p.add_argument("--prune-at", type=int, default=d["prune_at"], metavar="K",
                    help="after K iterations the worse half of the restarts stop (default %(default)s; 0: never)")
+    p.add_argument("--explore", type=int, default=d["explore"], metavar="G",
+                   help="generations of CMA-ES (forward losses) before the gradient; its best point is the restarts' "
+                        "centre (default %(default)s: none)")
     p.add_argument("--devices", default=d["devices"], metavar="N",
                    help="devices to shard realizations over; results do not depend on it (default %(default)s: "
                         "one CPU device per core)")
@@ -120,7 +123,7 @@ def run(args) -> int:
                    devices=args.devices, seed=args.seed, test_seed=args.test_seed, budget=args.budget,
                    grad_quantizer=args.grad_quantizer, validate_every=args.validate_every, penalty=args.penalty,
                    require_start=args.require_start, risk_start=args.risk_start,
-                   prune_at=args.prune_at)
+                   prune_at=args.prune_at, explore=args.explore)
     from tuning.job import check_freeze, check_options
     check_freeze(freeze)
     from tuning.risk import parse_requirement, parse_risk

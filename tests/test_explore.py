@@ -1,0 +1,57 @@
+"""The CMA-ES phase before the gradient tuner (tuning/explore.py): it minimises what it is given
+(a quadratic with a known minimum), it is deterministic for a seed, and in `autotune` its best
+point is where the restarts start and it lowers the training risk from the start."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cma")
+
+from jaxslider import get_preset, uncertainty  # noqa: E402
+from tuning.autotune import autotune  # noqa: E402
+from tuning.explore import CMASearch, explore  # noqa: E402
+from tuning.objective import Objective  # noqa: E402
+
+
+def test_cma_finds_the_minimum_of_a_quadratic_and_repeats_itself():
+    centre = np.array([1.0, -2.0, 0.5, 3.0])
+    scale = np.array([1.0, 10.0, 0.1, 3.0])
+    f = lambda rows: [float(np.sum((scale * (np.asarray(r) - centre)) ** 2)) for r in rows]
+    best, rec = explore(f, CMASearch([0.0] * 4, seed=3, sigma0=1.0), generations=150)
+    np.testing.assert_allclose(best, centre, atol=1e-4)  # the closed-form minimiser
+    again, rec2 = explore(f, CMASearch([0.0] * 4, seed=3, sigma0=1.0), generations=150)
+    assert again == best and rec2["trace"] == rec["trace"]
+    # at least the default population (4 + 3 ln 4 = 8) per generation: more after an IPOP restart
+    assert rec["evaluations"] >= 1 + 150 * 8 and np.all(np.diff(rec["trace"]) <= 0)
+    assert rec["start_risk"] == f([[0.0] * 4])[0]
+
+
+def test_a_non_finite_loss_is_the_worst_not_an_error_and_a_flat_one_ends():
+    f = lambda rows: [np.nan if r[0] > 0 else float(r[0] ** 2 + r[1] ** 2) for r in rows]
+    best, rec = explore(f, CMASearch([-1.0, 1.0], seed=0, sigma0=0.5), generations=40)
+    assert best[0] <= 0 and np.isfinite(rec["best_risk"])
+    # every candidate diverged (the penalty loss everywhere): cma stops each generation, the population
+    # doubles only up to 8x the default (6 at d = 2), and the generations end
+    search = CMASearch([0.0, 0.0], seed=0)
+    best, rec = explore(lambda rows: [1e3] * len(rows), search, generations=20)
+    assert rec["population"] <= 8 * 6 and rec["evaluations"] <= 1 + 20 * 8 * 6
+    assert best == [0.0, 0.0]  # nothing lower than the start's loss: the start
+
+
+def test_the_restarts_start_from_the_explored_point_and_it_lowers_the_training_risk():
+    gains, plant, cfg = get_preset("realistic")
+    cfg = dataclasses.replace(cfg, duration=0.03)
+    kw = dict(n_train=2, n_val=2, seed=1, iterations=1, objective=Objective(settle=0.005), patience=0,
+              progress=False, spec=uncertainty.default_spec("realistic"), learning_rate=0.1, restarts=2)
+    plain = autotune(gains, plant, cfg, **kw)
+    res = autotune(gains, plant, cfg, explore=6, **kw)
+    rec = res.explored
+    assert plain.explored is None and rec["generations"] == 6 and rec["evaluations"] == 1 + 6 * rec["population"]
+    assert rec["start_risk"] == pytest.approx(plain.history.train_loss_all[0, 0], rel=1e-9)  # Table 1's
+    # iteration 0's training risk of restart 0 is that of the explored point, below the start's
+    assert res.history.train_loss_all[0, 0] < plain.history.train_loss_all[0, 0]
+    assert res.history.train_loss_all[0, 0] == pytest.approx(rec["best_risk"], rel=1e-12)
+    assert res.history.elapsed[0] >= rec["seconds"]  # its time counts in the budget
