@@ -21,7 +21,7 @@ jax.devices()  # start JAX now: later requests for more CPU devices have no effe
 FILE_SECONDS = {
     "test_tuning.py": 167, "test_robust_tuning.py": 144, "test_notebooks.py": 122, "test_study.py": 79,
     "test_realtime.py": 69, "test_notebook_identify.py": 58, "test_robustness.py": 55, "test_loop.py": 38,
-    "test_bench.py": 36, "test_fuzz.py": 36, "test_observers.py": 35, "test_identify.py": 34,
+    "test_fuzz.py": 36, "test_observers.py": 35, "test_identify.py": 34,
     "test_export_c.py": 29, "test_excite.py": 28, "test_lbfgs.py": 28, "test_plant.py": 21,
     "test_ideal_model.py": 18, "test_stage.py": 13, "test_cli_simulate.py": 11, "test_reference.py": 10,
     "test_kernel.py": 9, "test_cli_export.py": 9, "test_explore.py": 20,

@@ -1,5 +1,7 @@
 """`jaxslider bench --quick --json` (issue 7): the harness runs end to end and every figure it
-reports is a finite positive number. Their sizes are benchmark results, not test assertions."""
+reports is a finite positive number. Their sizes are benchmark results, not test assertions.
+The harness's run (~40 s of compilation) is a benchmark's smoke test, marked slow as
+tests/test_bench_tuners.py is: python3 -m pytest -m slow tests/test_bench.py"""
 import json
 import math
 
@@ -28,6 +30,7 @@ def report():
     return json.loads(out.getvalue())  # one JSON object and nothing else on stdout
 
 
+@pytest.mark.slow
 def test_every_figure_is_finite_and_positive(report):
     for key in FIGURES:
         v = report[key]
@@ -44,6 +47,7 @@ def test_every_figure_is_finite_and_positive(report):
     assert report["machine"]["nproc"] >= 1
 
 
+@pytest.mark.slow
 def test_the_loops_compared_are_the_same_closed_loop(report):
     # the numpy plant + realtime controller follow the JAX rollout to rounding (the SMC law amplifies
     # last-bit differences, so not to the last bit): the speed ratio compares the same computation
@@ -66,6 +70,7 @@ def test_numpy_plant_matches_plant_py():
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-18)
 
 
+@pytest.mark.slow
 def test_table_prints_every_goal(report):
     text = bench.table(report)
     for key in bench.GOALS:

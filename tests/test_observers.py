@@ -155,19 +155,25 @@ def test_numpy_discretisation_matches_jax(name):
 
 
 @pytest.mark.parametrize("name", ["dob", "eso"])
-def test_bandwidth_is_differentiable_in_the_closed_loop(name):
-    """Tuning differentiates omega_dob / omega_eso: finite, nonzero gradient of the tracking error."""
+def test_bandwidth_gradient_in_the_closed_loop_matches_central_differences(name):
+    """Tuning differentiates omega_dob / omega_eso: reverse mode against central differences of the
+    tracking error, relative error <= 1e-4, in a smooth loop (the linear sliding law, gamma1 = gamma2 = 1)."""
+    from test_tuning import _fd_plateau
     p = js.get_preset("paper")
     p = with_controller(p._replace(config=dataclasses.replace(p.config, duration=0.05)), observer=name)
     field = "omega_dob" if name == "dob" else "omega_eso"
+    gains = p.gains._replace(gamma1=jnp.asarray(1.0), gamma2=jnp.asarray(1.0))
 
     def loss(w):
-        g = p.gains._replace(**{field: w})
+        g = gains._replace(**{field: w})
         tr = js.rollout(g, p.plant, p.config, jax.random.PRNGKey(0))
         return jnp.mean((tr.y - tr.r) ** 2) * 1e18
 
-    val, grad = jax.jit(jax.value_and_grad(loss))(jnp.asarray(OMEGA))  # compiled once, as the tuner's gradient
-    assert np.isfinite(float(val)) and np.isfinite(float(grad)) and float(grad) != 0.0
+    vg = jax.jit(jax.value_and_grad(loss))  # one program, for the gradient and the differences
+    val, grad = vg(jnp.asarray(OMEGA))
+    fd = _fd_plateau(lambda w: float(vg(jnp.asarray(w))[0]), OMEGA)
+    assert np.isfinite(float(val)) and float(grad) != 0.0
+    assert abs(float(grad) - fd) <= 1e-4 * abs(float(grad)), (float(grad), fd)
 
 
 def test_default_is_klms_and_old_files_read_as_klms():

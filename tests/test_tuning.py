@@ -69,7 +69,7 @@ def test_gradient_matches_central_differences_for_every_gain():
     loss, grad = (lambda g: vg(g)[0]), vg(gains)[1]
     assert isinstance(grad, Gains)
     errors = {}
-    unused = {"omega_dob", "omega_eso"}  # the DOB's and the ESO's bandwidths: below, with their observer
+    unused = {"omega_dob", "omega_eso"}  # the DOB's and the ESO's bandwidths: checked with their observer (test_observers.py)
     for name in Gains._fields:
         if name in unused:
             assert float(getattr(grad, name)) == 0.0, name
@@ -77,14 +77,6 @@ def test_gradient_matches_central_differences_for_every_gain():
         x0 = float(getattr(gains, name))
         fd = _fd_plateau(lambda x: float(loss(_g(gains, **{name: x}))), x0)
         ad = float(getattr(grad, name))
-        assert ad != 0.0, name
-        errors[name] = abs(ad - fd) / abs(ad)
-    for observer in ("dob", "eso"):  # the same loop with the DOB or the ESO in place of the KLMS
-        name = f"omega_{observer}"
-        c = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, observer=observer))
-        vg_o = value_and_grad(c)
-        ad = float(getattr(vg_o(gains)[1], name))
-        fd = _fd_plateau(lambda x: float(vg_o(_g(gains, **{name: x}))[0]), float(getattr(gains, name)))
         assert ad != 0.0, name
         errors[name] = abs(ad - fd) / abs(ad)
     worst = max(errors, key=errors.get)
@@ -369,7 +361,7 @@ def test_tune_command_writes_gains_plot_and_resumes(tmp_path, capsys):
 def test_tune_from_gains_that_diverge_everywhere_says_so_and_writes_nothing(tmp_path, capsys):
     out = tmp_path / "g.json"
     rc = main(["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "2",
-               "--test-realizations", "0", "--iterations", "2", "--no-progress", "--set", "p3=1e-12",
+               "--test-realizations", "0", "--iterations", "2", "--explore", "0", "--no-progress", "--set", "p3=1e-12",
                "--checkpoint-dir", "", "--out", str(out)])
     err = capsys.readouterr().err
     assert rc == 1 and err.count("\n") == 1 and "diverged" in err and "Traceback" not in err, err
