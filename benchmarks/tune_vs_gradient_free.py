@@ -239,7 +239,8 @@ def run_gradient(s: dict, budget, explore: int = 0) -> dict:
                                                                                        validation=math.nan)
     ex = rep["tuning"].get("explore") or {}
     return dict(tuner="hybrid" if explore else "gradient", seconds=rep["tuning"]["seconds"], stopped=res.result.stopped,
-                gains=floats(res.gains), train_start=float(h.train_loss_all[0, 0]),  # restart 0 starts at Table 1
+                gains=floats(res.gains),  # restart 0 starts at Table 1 (the hybrid: its CMA-ES phase evaluates it first)
+                train_start=float(ex["start_risk"] if ex else h.train_loss_all[0, 0]),
                 train_best=float(min(h.train_loss)),
                 val_best=float(res.result.best_val_loss), val_diverged=rep["tuning"]["validation_diverged"],
                 steps=n_it, step_unit="iterations", gradients=n_grad, forward_evals=ex.get("evaluations", 0),
@@ -464,8 +465,9 @@ def table(results: dict, held: dict, cost: dict) -> list[str]:
             lines.append(f"| {label} | - | - | - | - | - | {stats} | {sd} |")  # stats: two cells
             continue
         if r["gradients"]:
-            evals = (f"{_n(r['gradients'], 'gradient')} (× {cost.get('gradient', math.nan):.2f} fwd-eq) "
-                     f"+ {_n(r['validations'], 'validation')}")
+            evals = (f"{r['forward_evals']} forward + " if r["forward_evals"] else "") + (
+                f"{_n(r['gradients'], 'gradient')} (× {cost.get('gradient', math.nan):.2f} fwd-eq) "
+                f"+ {_n(r['validations'], 'validation')}")
         else:
             evals = f"{r['forward_evals']} forward + {_n(r['validations'], 'validation')}"
         lines.append(f"| {label} | {r['seconds']:.1f} | {evals} | {fwd_equivalents(r, cost):.0f} | "

@@ -28,7 +28,7 @@ from .risk import parse_requirement, parse_risk, satisfied_fraction
 
 # Defaults of `jaxslider tune` (what fits in 5 minutes on a 2-core CPU, evaluation included)
 DEFAULTS = dict(
-    realizations=16, val_realizations=None, test_realizations=64, iterations=110, horizon=0.5,
+    realizations=16, val_realizations=None, test_realizations=64, iterations=80, horizon=0.5,
     final_horizon=None, final_iterations=0, settle=0.05, chatter_weight=0.1, lr=0.1, patience=20,
     risk="mean", require=(), require_quantile=0.99, restarts=4, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
