@@ -313,6 +313,10 @@ def test_tuner_refuses_bad_settings(small_problem):
         autotune(gains, plant, cfg, **{**kw, "freeze": Gains._fields})
     with pytest.raises(ValueError, match="realizations"):
         autotune(gains, plant, cfg, **{**kw, "n_train": 0})
+    with pytest.raises(ValueError, match="explore = -1"):
+        autotune(gains, plant, cfg, **{**kw, "explore": -1})
+    with pytest.raises(ValueError, match="explore_sigma = 0"):
+        autotune(gains, plant, cfg, **{**kw, "explore": 2, "explore_sigma": 0.0})
 
 
 # ------------------------------------------------------------------------------------------------

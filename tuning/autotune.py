@@ -18,6 +18,8 @@ at z = +inf, approached at a rate that vanishes with sigmoid' (the optimum of th
 there: docs/tuning.md); an open bound is kept `BOUND_MARGIN` of the width inside. A start on a
 closed bound of a half-line (K1 = 0) cannot be tuned in log coordinates: freeze it or start inside.
 
+Before the first iteration, `explore` generations of CMA-ES on the training risk (tuning/explore.py,
+forward only) may move the start to the best point they find (a global phase: docs/tuning.md).
 One iteration, for each of R restarts side by side (one batch of R x B rollouts, sharded over
 devices by `parallel.element_map`): per realization the loss and the requirement metrics with
 their gradients (`objective.realization_jacobian`; diverged realizations count with their penalty
@@ -506,6 +508,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     _check_int("requirements_from", requirements_from, 0)
     _check_int("risk_from", risk_from, 0)
     _check_int("prune_at", prune_at, 0)
+    _check_int("explore", explore, 0)
     if stages is None:
         _check_int("iterations", iterations, 1)
         stages = ((config, iterations),)
@@ -516,6 +519,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     for name, v in (("clip_norm", clip_norm), ("spread", spread)):
         if not math.isfinite(v):
             raise ValueError(f"{name} = {v!r} must be finite")
+    if not (math.isfinite(explore_sigma) and explore_sigma > 0):
+        raise ValueError(f"explore_sigma = {explore_sigma!r} must be finite and > 0 [z units]")
     if not (math.isfinite(rho) and rho > 0):
         raise ValueError(f"rho = {rho!r} must be finite and > 0")
     if not (0.0 < quantile <= 1.0):
