@@ -4,6 +4,7 @@ the same wall-clock budget, on the same loss and realizations, held-out results 
     python benchmarks/tune_vs_gradient_free.py                         # the full comparison (minutes)
     python benchmarks/tune_vs_gradient_free.py --quick                 # smoke run (tiny problem, 5 s budget)
     python benchmarks/tune_vs_gradient_free.py --budget 120 --tuners gradient,cma --json out.json
+    python benchmarks/tune_vs_gradient_free.py --tuners gradient,hybrid,cma --settle 0   # loss over the whole run
     pip install -e '.[bench]'                                          # optuna (cma is a dependency)
 
 The problem is the one `jaxslider tune` solves with its defaults (`tuning.tune`, preset realistic,
@@ -14,8 +15,8 @@ seed, N, TRAIN)`, N = `tuning.job.DEFAULTS['realizations']`, 16), quantiser repl
 (`autotune.make_transforms`), the start at the preset's gains (Table 1).
 
 Tuners:
-    gradient  `tuning.tune(...)` with its defaults (Adam, 150 iterations, patience 40), no held-out
-              evaluation of its own (test_realizations=0)
+    gradient  `tuning.tune(..., explore=0)`: the gradient alone, otherwise tune's defaults (L-BFGS,
+              4 restarts, 80 iterations, patience 20), no held-out evaluation of its own (test_realizations=0)
     hybrid    `tuning.tune(..., explore=40)`: 40 generations of CMA-ES (tuning/explore.py, as the cma tuner
               below, on the same training loss), then the gradient tuner with its defaults from the
               best point found, inside the same budget (`--explore G` sets the generations)
@@ -418,6 +419,8 @@ def spawn(name: str, s: dict, budget, tmp: str) -> dict:
 
 
 def held_out(s: dict, results: dict) -> dict:
+    import dataclasses
+
     import jax.numpy as jnp
 
     from jaxslider import robustness
@@ -431,7 +434,8 @@ def held_out(s: dict, results: dict) -> dict:
     study, _ = robustness.run_study(confs, P["plant"], P["spec"], s["held_out"], s["test_seed"], n_devices=P["n_dev"])
     from tuning.job import held_out_terms, settled_rms_stats
     settled = held_out_terms([c.gains for c in confs], P["plant"], P["cfg"], P["spec"], None, s["test_seed"],
-                             s["held_out"], P["n_dev"], P["obj"])
+                             s["held_out"], P["n_dev"],  # "after settling": tune's default window, whatever --settle
+                             dataclasses.replace(P["obj"], settle=tune_defaults()["settle"]))
     out = {}
     for (name, c), t in zip(study["configurations"].items(), settled):
         out[name] = {k: c[k] for k in ("tracking_rms", "max_abs_error", "max_abs_voltage", "saturated_fraction",
@@ -530,6 +534,9 @@ def parse_args(argv):
     p.add_argument("--explore", type=int, default=None, metavar="G",
                    help="CMA-ES generations of the hybrid before its gradient phase (default 40, --quick 3)")
     p.add_argument("--devices", default="auto", help="devices per tuner: 'auto' (one CPU device per core) or N")
+    p.add_argument("--settle", type=float, default=None, metavar="S",
+                   help="the loss's settling window [s] for every tuner (default tune's 0.05; 0: the whole run, "
+                        "as the held-out tracking RMS)")
     p.add_argument("--json", metavar="FILE", help="write settings, machine, every tuner's run and the held-out study")
     p.add_argument("--quick", action="store_true", help="smoke run: 0.05 s runs, 0.02 s horizon, 2 realizations, "
                                                          "5 s budget, 8 held out")
@@ -558,6 +565,8 @@ def parse_args(argv):
         tuners.remove("gradient")
         tuners.insert(0, "gradient")
     held = base["held_out"] if a.held_out is None else a.held_out
+    if a.settle is not None and not (math.isfinite(a.settle) and a.settle >= 0):
+        p.error("--settle must be seconds >= 0")
     if held < 1:
         p.error("--held-out must be >= 1")
     if a.devices != "auto" and not (a.devices.isdigit() and int(a.devices) >= 1):
@@ -573,7 +582,7 @@ def parse_args(argv):
     d = tune_defaults()
     pick = lambda k: d[k] if base[k] is None else base[k]
     a.settings = dict(duration=base["duration"], horizon=pick("horizon"), realizations=pick("realizations"),
-                      settle=pick("settle"), chatter_weight=pick("chatter_weight"), seed=a.seed,
+                      settle=pick("settle") if a.settle is None else a.settle, chatter_weight=pick("chatter_weight"), seed=a.seed,
                       test_seed=a.test_seed, held_out=held, devices=a.devices, quick=a.quick,
                       explore=base["explore"] if a.explore is None else a.explore)
     return a
