@@ -489,7 +489,7 @@ def format_report(res: IdentifyResult) -> str:
         unit = PLANT_SPECS[nm].unit
         lines.append(f"{nm:<12}{s0:>14.6g}{e:>14.6g}{se:>12.3g}{(se / abs(e) if e else math.inf):>8.2%}  [{unit}]")
     lines.append(f"residual RMS {r['residual_rms_m']:.3g} m (sensor noise estimate {r['noise_std_m']:.3g} m, "
-                 f"quantum {r['quantum_m']:.3g} m)")
+                 f"assuming the starting stage's quantum {r['quantum_m']:.3g} m)")
     h = r["held_out"]
     if h:
         lines.append(f"held out ({h['periods']} periods): residual RMS {h['residual_rms_m']:.3g} m, fit "
