@@ -55,3 +55,23 @@ def test_the_restarts_start_from_the_explored_point_and_it_lowers_the_training_r
     assert res.history.train_loss_all[0, 0] < plain.history.train_loss_all[0, 0]
     assert res.history.train_loss_all[0, 0] == pytest.approx(rec["best_risk"], rel=1e-12)
     assert res.history.elapsed[0] >= rec["seconds"]  # its time counts in the budget
+
+
+def test_the_history_figure_draws_the_cma_es_phase_before_iteration_0():
+    import matplotlib
+    matplotlib.use("Agg")
+    from tuning.autotune import History
+    from tuning.plots import plot_history
+    k = 3
+    h = History(iteration=np.arange(k), train_loss=np.array([0.5, 0.2, 0.1]), val_loss=np.array([0.6, np.nan, 0.2]),
+                grad_norm=np.ones(k), train_diverged=np.zeros(k, int), val_diverged=np.zeros(k, int),
+                elapsed=np.arange(k, dtype=float), gains={"K1": np.array([1.0, 2.0, 3.0])},
+                train_loss_all=np.zeros((k, 1)), val_loss_all=np.zeros((k, 1)), val_constraints=np.zeros((k, 0)),
+                accepted=np.ones(k, bool))
+    rec = dict(start_risk=0.9, trace=[0.8, 0.8, 0.4, 0.3])
+    fig = plot_history(h, explored=rec)
+    (line,) = [ln for ln in fig.axes[0].get_lines() if ln.get_label().startswith("CMA-ES phase")]
+    np.testing.assert_array_equal(line.get_xdata(), [-4, -3, -2, -1, 0])  # generation g at g - G
+    np.testing.assert_array_equal(line.get_ydata(), [0.9, 0.8, 0.8, 0.4, 0.3])
+    without = plot_history(h)
+    assert not [ln for ln in without.axes[0].get_lines() if ln.get_label().startswith("CMA-ES")]

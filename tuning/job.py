@@ -111,7 +111,7 @@ class TuneReport(NamedTuple):
     def plot(self, path=None):
         """The tuning history figure (tuning.plots.plot_history); saved as PNG if path is given."""
         from .plots import plot_history
-        return plot_history(self.result.history, path, free=list(self.result.free),
+        return plot_history(self.result.history, path, free=list(self.result.free), explored=self.result.explored,
                             title="jaxslider tune " + (f"--stage {self.report['stage_file']}" if self.report["stage_file"]
                                                        else f"--preset {self.report['preset']}"))
 

@@ -8,12 +8,14 @@ import numpy as np
 from .autotune import History
 
 
-def plot_history(history: History, path=None, free=None, title: str = ""):
+def plot_history(history: History, path=None, free=None, title: str = "", explored: dict | None = None):
     """Three panels: (a) training and validation loss, (b) each tuned gain relative to its start
     (log scale), (c) global norm of the z-gradient before clipping. Returns the matplotlib Figure;
     saves it (PNG) to `path` (a file name or a binary file object) if given.
 
     free: names of the gains to draw in (b) (default: those that changed during the run).
+    explored: the CMA-ES phase's record (`TuneResult.explored`): its best training risk per
+    generation g is drawn in (a) at iteration g - G (the start's at -G), up to the gradient's 0.
     """
     import matplotlib.pyplot as plt  # no backend switch: a notebook keeps showing figures
 
@@ -27,7 +29,13 @@ def plot_history(history: History, path=None, free=None, title: str = ""):
     if ok.any():
         b = int(np.argmin(np.where(ok, v, np.inf)))
         a.plot(it[b], v[b], "o", color="tab:red", ms=6, mfc="none", label=f"best (iteration {it[b]})")
-    a.set(xlabel="iteration", ylabel="loss", title="(a) loss")
+    trace = (explored or {}).get("trace") or []
+    if trace:
+        g = len(trace)
+        a.semilogy(np.arange(-g, 1), [explored["start_risk"], *trace], color="tab:green", lw=1.2,
+                   drawstyle="steps-post", label=f"CMA-ES phase: best training risk ({g} generations)")
+        a.axvline(0, color="tab:gray", lw=0.6, ls=":")
+    a.set(xlabel="iteration" + (" (< 0: CMA-ES generations)" if trace else ""), ylabel="loss", title="(a) loss")
     a.legend(fontsize=8)
     a = ax[1]
     names = free if free is not None else [k for k, x in history.gains.items() if len(x) and np.ptp(x) > 0]
