@@ -5,12 +5,13 @@ the same wall-clock budget, on the same loss and realizations, held-out results 
     python benchmarks/tune_vs_gradient_free.py --quick                 # smoke run (tiny problem, 5 s budget)
     python benchmarks/tune_vs_gradient_free.py --budget 120 --tuners gradient,cma --json out.json
     python benchmarks/tune_vs_gradient_free.py --tuners gradient,hybrid,cma --settle 0   # loss over the whole run
+    python benchmarks/tune_vs_gradient_free.py --tuners gradient,hybrid,cma --startup-weight 0  # start-up not seen
     pip install -e '.[bench]'                                          # optuna (cma is a dependency)
 
 The problem is the one `jaxslider tune` solves with its defaults (`tuning.tune`, preset realistic,
 its default uncertainty spec): the same training realizations (`realization_set(spec, plant,
 seed, N, TRAIN)`, N = `tuning.job.DEFAULTS['realizations']`, 16), quantiser replaced by its additive-noise model, `smooth_quantiser`), horizon
-0.5 s, `Objective(settle=0.05, w_chatter=0.1)`, risk mean, the same free gains
+0.5 s, `Objective(settle=0.05, w_chatter=0.1, startup_weight=0.025)` (tune's 'auto'), risk mean, the same free gains
 (`tuning.job.default_frozen`) and bounds (`default_bounds`) in the same unconstrained coordinates z
 (`autotune.make_transforms`), the start at the preset's gains (Table 1).
 
@@ -117,13 +118,15 @@ def problem(s: dict):
     from jaxslider import uncertainty
     from jaxslider.gains import GAIN_SPECS
     from tuning.autotune import make_transforms, to_unconstrained
-    from tuning.job import default_bounds, default_frozen, setup
+    from tuning.job import default_bounds, default_frozen, setup, startup_weight
     from tuning.objective import Objective
     from tuning.realizations import TRAIN, VALIDATION, max_delay, realization_set
 
     gains0, plant, cfg = setup(PRESET, seed=s["seed"], duration=s["duration"])
     spec = uncertainty.default_spec(PRESET)
     obj = Objective(settle=s["settle"], w_chatter=s["chatter_weight"])
+    obj = dataclasses.replace(obj, startup_weight=startup_weight(s.get("startup_weight", 0.0), obj.window_start(cfg),
+                                                                 cfg.n_periods))
     train = realization_set(spec, plant, s["seed"], s["realizations"], TRAIN)
     val = realization_set(spec, plant, s["seed"], s["realizations"], VALIDATION)
     freeze = default_frozen(cfg)
@@ -230,6 +233,7 @@ def run_gradient(s: dict, budget, explore: int = 0) -> dict:
     from tuning import tune
     res = tune(PRESET, setup_done=(P["gains0"], P["plant"], P["cfg"]), seed=s["seed"], realizations=s["realizations"],
                horizon=s["horizon"], settle=s["settle"], chatter_weight=s["chatter_weight"], test_realizations=0,
+               startup_weight=s.get("startup_weight", 0.0),
                devices=s["devices"], budget=None if budget is None else float(budget), explore=explore, progress=False,
                log=log)
     h, rep = res.result.history, res.report
@@ -534,6 +538,9 @@ def parse_args(argv):
     p.add_argument("--explore", type=int, default=None, metavar="G",
                    help="CMA-ES generations of the hybrid before its gradient phase (default 40, --quick 3)")
     p.add_argument("--devices", default="auto", help="devices per tuner: 'auto' (one CPU device per core) or N")
+    p.add_argument("--startup-weight", type=lambda t: t if t == "auto" else float(t), default=None, metavar="W",
+                   help="the loss's weight of the start-up (t < settle) for every tuner: auto (settle / duration, "
+                        "tune's default) or a number in [0, 1]")
     p.add_argument("--settle", type=float, default=None, metavar="S",
                    help="the loss's settling window [s] for every tuner (default tune's 0.05; 0: the whole run, "
                         "as the held-out tracking RMS)")
@@ -567,6 +574,8 @@ def parse_args(argv):
     held = base["held_out"] if a.held_out is None else a.held_out
     if a.settle is not None and not (math.isfinite(a.settle) and a.settle >= 0):
         p.error("--settle must be seconds >= 0")
+    if a.startup_weight not in (None, "auto") and not 0 <= a.startup_weight <= 1:
+        p.error("--startup-weight must be 'auto' or in [0, 1]")
     if held < 1:
         p.error("--held-out must be >= 1")
     if a.devices != "auto" and not (a.devices.isdigit() and int(a.devices) >= 1):
@@ -582,7 +591,8 @@ def parse_args(argv):
     d = tune_defaults()
     pick = lambda k: d[k] if base[k] is None else base[k]
     a.settings = dict(duration=base["duration"], horizon=pick("horizon"), realizations=pick("realizations"),
-                      settle=pick("settle") if a.settle is None else a.settle, chatter_weight=pick("chatter_weight"), seed=a.seed,
+                      settle=pick("settle") if a.settle is None else a.settle, chatter_weight=pick("chatter_weight"),
+                      startup_weight=d.get("startup_weight", 0.0) if a.startup_weight is None else a.startup_weight, seed=a.seed,
                       test_seed=a.test_seed, held_out=held, devices=a.devices, quick=a.quick,
                       explore=base["explore"] if a.explore is None else a.explore)
     return a
@@ -604,7 +614,7 @@ def main(argv=None) -> int:
           f"{mach['platform']}, git {mach['git']}")
     print(f"problem: preset {PRESET}, its default spec; {s['realizations']} training + {s['realizations']} validation "
           f"realizations (seed {s['seed']}), horizon {s['horizon']:g} s, validation on the full run, settle "
-          f"{s['settle']:g} s, chatter weight {s['chatter_weight']:g}, risk mean" + (" [--quick]" if s["quick"] else ""))
+          f"{s['settle']:g} s, startup weight {s.get('startup_weight', 0.0)}, chatter weight {s['chatter_weight']:g}, risk mean" + (" [--quick]" if s["quick"] else ""))
     d = tune_defaults()
     print("gradient tuner: tuning.tune defaults (" + ", ".join(f"{k} {d[k]}" for k in (
         "iterations", "lr", "patience", "restarts", "final_iterations", "risk", "grad_quantizer") if k in d) + ")")

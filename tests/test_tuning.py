@@ -187,6 +187,29 @@ def test_held_out_rms_after_settling_is_the_rms_of_each_rollout_after_the_window
     assert st["mean"] == pytest.approx(np.mean(want), rel=1e-9) and st["max"] == pytest.approx(max(want), rel=1e-9)
 
 
+def test_the_startup_weight_settle_over_duration_makes_the_tracking_term_the_whole_run_rms():
+    """Objective.startup_weight on a synthetic trajectory: the closed form sqrt(w MS_start + (1 - w)
+    MS_window); at w = i0 / n it is the RMS over the whole run (numpy), at 0 the window's RMS."""
+    from jaxslider.loop import Trajectory
+    from tuning.objective import trajectory_terms
+    _, _, cfg = get_preset("realistic")
+    cfg = dataclasses.replace(cfg, duration=0.02)
+    n = cfg.n_periods
+    t = np.arange(n) * cfg.controller.dt
+    e = 1e-7 * np.exp(-t / 2e-3) + 1e-9 * np.sin(2e3 * t)  # a start-up transient, then a small ripple
+    z = np.zeros(n)
+    traj = Trajectory(*[jnp.asarray(z) for _ in Trajectory._fields])._replace(t=jnp.asarray(t), y=jnp.asarray(e))
+    term = lambda w: float(trajectory_terms(traj, jnp.inf, Objective(settle=0.005, w_chatter=0.0, startup_weight=w),
+                                            cfg).loss) * 1e-6  # length_scale 1 um
+    i0 = Objective(settle=0.005).window_start(cfg)
+    assert term(0.0) == pytest.approx(np.sqrt(np.mean(e[i0:] ** 2)), rel=1e-12)
+    assert term(0.3) == pytest.approx(np.sqrt(0.3 * np.mean(e[:i0] ** 2) + 0.7 * np.mean(e[i0:] ** 2)), rel=1e-12)
+    assert term(i0 / n) == pytest.approx(np.sqrt(np.mean(e**2)), rel=1e-12)
+    assert term(i0 / n) > 3 * term(0.0)  # the transient is what the default window leaves out
+    with pytest.raises(ValueError, match="startup_weight"):
+        Objective(startup_weight=1.5)
+
+
 # ------------------------------------------------------------------------------------------------
 # Unconstrained coordinates
 
@@ -333,6 +356,8 @@ def test_tuner_refuses_bad_settings(small_problem):
     (["--risk-start", "1"], r"--risk-start = 1.0 must be in \[0, 1\)"),
     (["--prune-at", "-1"], r"--prune-at = -1 must be an integer >= 0"),
     (["--explore", "-1"], r"--explore = -1 must be an integer >= 0"),
+    (["--startup-weight", "1.5"], r"--startup-weight = 1.5 must be 'auto' or a number in \[0, 1\]"),
+    (["--startup-weight", "nan"], r"--startup-weight = nan must be 'auto' or a number in \[0, 1\]"),
 ])
 def test_tune_bad_input_is_one_line_exit_2(tmp_path, capsys, args, pattern):
     rc = main(["tune", "--out", str(tmp_path / "g.json"), *args])

@@ -33,6 +33,7 @@ DEFAULTS = dict(
     risk="mean", require=(), require_quantile=0.99, restarts=4, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
     penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="lbfgs", prune_at=10, explore=40,
+    startup_weight="auto",
 )
 OPTIMIZERS = ("adam", "lbfgs")
 EXIT_INFEASIBLE = 3
@@ -190,7 +191,9 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         iterations run on the mean before a tail risk, cvar or worst, takes over from its optimum),
         prune_at (after this many iterations the worse half of the restarts stop; 0: never), explore
         (generations of CMA-ES on the training risk before the gradient, its best point the restarts'
-        centre; 0: none; tuning/explore.py).
+        centre; 0: none; tuning/explore.py), startup_weight ('auto' | W in [0, 1]: weight of the mean square error
+        before settle in the tracking term, objective.py; 'auto' = settle / duration, the start-up's
+        share of the evaluation run, so the validation loss tracks its whole-run RMS; 0: not seen).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
@@ -222,7 +225,8 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     bnds = {**default_bounds(cfg), **(bounds or {})}
     check_kernel_shape(cfg, gains0, bnds, freeze)
     obj = Objective(settle=o["settle"], w_chatter=o["chatter_weight"])
-    obj.window_start(cfg)
+    i0 = obj.window_start(cfg)
+    obj = dataclasses.replace(obj, startup_weight=startup_weight(o["startup_weight"], i0, cfg.n_periods))
     n_train, n_test = o["realizations"], o["test_realizations"]
     n_val = n_train if o["val_realizations"] is None else o["val_realizations"]
     test_seed = o["seed"] if o["test_seed"] is None else o["test_seed"]
@@ -423,6 +427,13 @@ def _floats(gains) -> dict:
     return {k: float(v) for k, v in gains._asdict().items()}
 
 
+def startup_weight(option, i0: int, n_periods: int) -> float:
+    """The objective's startup_weight for the option: 'auto' is i0 / n_periods, the start-up's share
+    of the evaluation run (validation, held out), so the loss's tracking term on that run is its
+    whole-run RMS; a number is used as given."""
+    return i0 / n_periods if option == "auto" else float(option)
+
+
 def check_options(o: dict) -> None:
     """ValueError (one line, naming the option as on the command line) for the first bad value of o (DEFAULTS keys)."""
     def integer(name, low):
@@ -450,6 +461,9 @@ def check_options(o: dict) -> None:
         raise ValueError(f"--spread = {o['spread']!r} must be finite and >= 0")
     if not (math.isfinite(o["settle"]) and 0 <= o["settle"] < o["horizon"]):
         raise ValueError(f"--settle = {o['settle']!r} must be >= 0 and shorter than --horizon = {o['horizon']!r} [s]")
+    w = o["startup_weight"]
+    if w != "auto" and not (isinstance(w, (int, float)) and not isinstance(w, bool) and 0 <= w <= 1):
+        raise ValueError(f"--startup-weight = {w!r} must be 'auto' or a number in [0, 1]")
     if o["optimizer"] not in OPTIMIZERS:
         raise ValueError(f"--optimizer = {o['optimizer']!r} is unknown (allowed: {', '.join(OPTIMIZERS)})")
     if o["grad_quantizer"] not in ("noise", "round"):

@@ -4,6 +4,9 @@ For one realization (a plant and a sensor-noise key, see `realizations.py`), wit
 tracking error and the evaluation window t >= `settle`:
 
     loss = RMS_window(e) / length_scale                                  tracking
+           (with startup_weight w > 0: sqrt(w MS_start(e) + (1 - w) MS_window(e)) / length_scale,
+            MS_start over t < settle: w = settle / duration weighs the start-up as the evaluation
+            run's whole-run RMS does, whatever the training horizon)
          + w_voltage  * RMS_run(max(|u| - u_max, 0)) / 1 V               voltage beyond the driver limit
          + w_chatter  * RMS_window(u_k - u_{k-1})   / 1 V                chattering
          + w_observer * RMS_run(max(|delta_hat| - delta_hat_bound, 0)) / 1 N   observer divergence
@@ -62,6 +65,7 @@ class Objective:
     diverge_error: float = 1e-4  # [m] max |y - r| beyond which a realization has diverged
     diverge_delta_hat: float = 10.0  # [N] max |delta_hat| beyond which the observer has diverged
     diverged_loss: float = 1e3  # loss given to a diverged realization
+    startup_weight: float = 0.0  # [-] weight of the mean square error before `settle` in the tracking term
 
     def __post_init__(self):
         for name in ("settle", "w_voltage", "w_chatter", "w_observer", "delta_hat_bound"):
@@ -72,6 +76,8 @@ class Objective:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"objective {name} = {v!r} must be finite and > 0")
+        if not 0 <= self.startup_weight <= 1:
+            raise ValueError(f"objective startup_weight = {self.startup_weight!r} must be in [0, 1]")
 
     def window_start(self, config: SimConfig) -> int:
         """Index of the first period of the evaluation window; ValueError if the run is too short."""
@@ -96,11 +102,15 @@ class Terms(NamedTuple):
     diverged: jax.Array  # () bool
 
 
-def safe_rms(x, axis=-1):
-    """sqrt(mean(x^2)) with a finite (zero) gradient where every x is 0 (double where)."""
-    ms = jnp.mean(x**2, axis=axis)
+def safe_sqrt(ms):
+    """sqrt(ms) for ms >= 0 with a finite (zero) gradient at 0 (double where)."""
     pos = ms > 0
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, ms, 1.0)), 0.0)
+
+
+def safe_rms(x, axis=-1):
+    """sqrt(mean(x^2)) with a finite (zero) gradient where every x is 0."""
+    return safe_sqrt(jnp.mean(x**2, axis=axis))
 
 
 def trajectory_terms(traj: Trajectory, u_max, obj: Objective, config: SimConfig) -> Terms:
@@ -119,7 +129,11 @@ def trajectory_terms(traj: Trajectory, u_max, obj: Objective, config: SimConfig)
     max_abs_dh = jnp.max(jnp.abs(traj.delta_hat))
     finite = jnp.all(jnp.isfinite(traj.y)) & jnp.all(jnp.isfinite(u)) & jnp.all(jnp.isfinite(traj.delta_hat))
     diverged = ~finite | (jnp.max(jnp.abs(e)) > obj.diverge_error) | (max_abs_dh > obj.diverge_delta_hat)
-    loss = (rms_error / obj.length_scale + obj.w_voltage * v_excess + obj.w_chatter * chatter
+    track = rms_error
+    if obj.startup_weight > 0 and i0 > 0:  # static: the start-up's share of the tracking term
+        w = obj.startup_weight
+        track = safe_sqrt(w * jnp.mean(e[:i0] ** 2) + (1 - w) * jnp.mean(e_w**2))
+    loss = (track / obj.length_scale + obj.w_voltage * v_excess + obj.w_chatter * chatter
             + obj.w_observer * o_excess)
     loss = jnp.where(diverged, obj.diverged_loss, loss)
     return Terms(loss, rms_error, jnp.max(jnp.abs(e_w)), chatter, v_excess, jnp.max(jnp.abs(u)), o_excess,

@@ -18,6 +18,11 @@ from tuning.job import DEFAULTS, EXIT_INFEASIBLE, OPTIMIZERS
 
 from .common import add_setup_args
 
+
+def weight(text: str):
+    """--startup-weight: 'auto' or a number (checked by tuning.job.check_options)."""
+    return "auto" if text == "auto" else float(text)  # argparse: "invalid weight value" (one line, exit 2)
+
 MAX_REALIZATIONS = 4096  # per set and restart: a tuning batch is held in memory with its gradients
 
 
@@ -70,6 +75,10 @@ def register(sub):
     p.add_argument("--budget", type=float, metavar="S", help="stop tuning after this wall time [s]")
     p.add_argument("--settle", type=float, default=d["settle"], metavar="S",
                    help="start of the evaluation window of the loss [s] (default %(default)s)")
+    p.add_argument("--startup-weight", type=weight, default=d["startup_weight"], metavar="W",
+                   help="weight in [0, 1] of the mean square error before --settle in the tracking term; auto: "
+                        "settle / duration, the start-up's share of the evaluation run, so the validation loss "
+                        "tracks the whole-run RMS the held-out report shows; 0: not seen (default %(default)s)")
     p.add_argument("--chatter-weight", type=float, default=d["chatter_weight"], metavar="W",
                    help="loss per V of RMS period-to-period change of u, against 1 per um of RMS error (default %(default)s)")
     p.add_argument("--optimizer", choices=OPTIMIZERS, default=d["optimizer"],
@@ -123,7 +132,7 @@ def run(args) -> int:
                    devices=args.devices, seed=args.seed, test_seed=args.test_seed, budget=args.budget,
                    grad_quantizer=args.grad_quantizer, validate_every=args.validate_every, penalty=args.penalty,
                    require_start=args.require_start, risk_start=args.risk_start,
-                   prune_at=args.prune_at, explore=args.explore)
+                   prune_at=args.prune_at, explore=args.explore, startup_weight=args.startup_weight)
     from tuning.job import check_freeze, check_options
     check_freeze(freeze)
     from tuning.risk import parse_requirement, parse_risk
