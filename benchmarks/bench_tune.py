@@ -8,6 +8,7 @@ exact commands it ran and one markdown table.
     python benchmarks/bench_tune.py require     # --require max_error<=B for a ladder of bounds
     python benchmarks/bench_tune.py quantizer   # --grad-quantizer noise vs round
     python benchmarks/bench_tune.py all --json out.json
+    python benchmarks/bench_tune.py risk --tune-args="--realizations 48"   # options added to every run
 
 Held-out: --held-out realizations (default 256) of the preset's default spec with --test-seed
 (default 1000, disjoint from the tuning streams of seeds 0 and 1), full 2 s runs: the numbers of
@@ -27,11 +28,14 @@ import time
 NM = 1e9
 
 
+TUNE_ARGS: list[str] = []  # --tune-args: added to every run's command line
+
+
 def run_tune(extra: list[str], work: str, name: str, held_out: int, test_seed: int) -> dict:
     out = os.path.join(work, f"{name}.json")
     rep = os.path.join(work, f"{name}.report.json")
     cmd = ["jaxslider", "tune", "--no-progress", "--checkpoint-dir", "", "--test-realizations", str(held_out),
-           "--test-seed", str(test_seed), "--out", out, "--report", rep, *extra]
+           "--test-seed", str(test_seed), "--out", out, "--report", rep, *TUNE_ARGS, *extra]
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -128,7 +132,10 @@ def main(argv=None):
     p.add_argument("--test-seed", type=int, default=1000)
     p.add_argument("--bounds", type=lambda s: [float(x) for x in s.split(",")], default=[80e-9, 50e-9, 30e-9])
     p.add_argument("--json", metavar="FILE")
+    p.add_argument("--tune-args", default="", metavar="ARGS",
+                   help="options added to every jaxslider tune run, e.g. --tune-args='--realizations 48'")
     a = p.parse_args(argv)
+    TUNE_ARGS[:] = shlex.split(a.tune_args)
     import jax
     print(f"# {' '.join(sys.argv)}\n# {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}, jax {jax.__version__}, "
           f"{time.strftime('%Y-%m-%d %H:%M')}")

@@ -76,3 +76,23 @@ def test_an_unknown_optimizer_is_refused_in_one_line(capsys, tmp_path):
         tune("realistic", optimizer="sgd")
     refused(capsys, ["tune", "--optimizer", "sgd", "--out", tmp_path / "never.json"], "--optimizer", "'sgd'",
             folder=tmp_path)
+
+
+def test_forget_gradient_keeps_the_curvature_and_stores_no_pair_across_a_change_of_loss():
+    """f1 = a/2 |x|^2 for 2 steps (a plain one, then Newton's onto 0 from the pair y = a s: the model's
+    inverse Hessian is exactly I / a),
+    then the loss becomes f2 = a/2 |x - c|^2 (the same Hessian): after `forget_gradient` the next step
+    is Newton's, x -> c exactly, and the pair buffers are unchanged (no pair from g2 - g1); a fresh
+    state instead takes the plain first step (max component first_step)."""
+    from tuning.lbfgs import forget_gradient
+    a, c = 40.0, jnp.asarray([0.3, -0.2, 0.05])
+    f2 = lambda x: 0.5 * a * jnp.sum((x - c) ** 2)
+    opt = lbfgs(memory=5, first_step=0.1, max_step=100.0)
+    x, st = _run(opt, lambda x: 0.5 * a * jnp.sum(x**2), jnp.asarray([1.0, 2.0, -0.5]), 2)
+    assert int(jnp.sum(st.valid)) >= 1
+    u, st2 = opt.update(jax.grad(f2)(x), forget_gradient(st), x)
+    np.testing.assert_allclose(np.asarray(x + u), np.asarray(c), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(st2.s), np.asarray(st.s))
+    np.testing.assert_array_equal(np.asarray(st2.valid), np.asarray(st.valid))
+    u0, _ = opt.update(jax.grad(f2)(x), opt.init(x), x)
+    assert float(jnp.max(jnp.abs(u0))) == pytest.approx(0.1, rel=1e-12)

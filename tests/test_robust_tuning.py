@@ -287,3 +287,21 @@ def test_pruning_keeps_the_better_half_on_validation_and_leaves_their_paths_unch
     assert (np.isfinite(tl[2:]) == np.isfinite(tl[2])).all()  # once only
     np.testing.assert_allclose(tl[:, alive], full.history.train_loss_all[:, alive], rtol=1e-9)
     assert pruned.best_restart in alive
+
+
+def test_lbfgs_keeps_its_curvature_pairs_at_the_switch_to_the_tail_risk(tiny):
+    """At `risk_from` L-BFGS forgets only its last gradient (lbfgs.forget_gradient): the first tail-risk
+    step is a quasi-Newton step from the mean stage's pairs, not the plain first step, whose largest
+    z component would be exactly first_step (measured: from a plain step the tail risk left the valley,
+    docs/tuning.md)."""
+    from tuning.autotune import make_transforms
+    from tuning.lbfgs import lbfgs
+    gains, plant, cfg, kw, _ = tiny
+    k = 6
+    res = autotune(gains, plant, cfg, **{**kw, "iterations": k + 2}, risk="worst", risk_from=k,
+                   optimizer=lbfgs(first_step=0.1), clip_norm=0.0)
+    h = res.history
+    assert h.accepted[k]
+    tr, _ = make_transforms(gains)
+    dz = [tr[n].inverse(h.gains[n][k + 1]) - tr[n].inverse(h.gains[n][k]) for n in tr]
+    assert abs(max(abs(d) for d in dz) - 0.1) > 1e-3

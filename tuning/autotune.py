@@ -62,6 +62,7 @@ from jaxslider.ranges import Range
 from .checkpoint import (CHECKPOINT_FILE, HIST_SCALARS, empty_history, fingerprint, gains_dict,
                          load_checkpoint, save_checkpoint)
 from . import parallel
+from .lbfgs import LBFGSState, forget_gradient
 from .objective import Objective, realization_jacobian, realization_terms, smooth_quantiser
 from .realizations import TRAIN, VALIDATION, Realizations, max_delay, realization_set
 from .risk import (Requirement, constraint_quantile, constraint_value, parse_requirement, parse_risk, quantile_weights,
@@ -642,8 +643,11 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
             lam = np.asarray(state["lam"], np.float64).reshape(R, m)
             scale = np.asarray(state["scale"], np.float64)
             on = k >= requirements_from
-            if k == risk_from > 0:  # the tail risk starts from here: a new loss, so a fresh memory and step
-                opt_state = opt_init(z)
+            if k == risk_from > 0:  # the tail risk starts from here: a new loss, so a fresh step (L-BFGS keeps
+                # its curvature pairs: restarted from a plain gradient step the tail risk's first step left the
+                # valley, docs/tuning.md; any other optimizer restarts from its init)
+                opt_state = (jax.tree.map(np.asarray, forget_gradient(opt_state)) if isinstance(opt_state, LBFGSState)
+                             else opt_init(z))
                 z_good = z
                 state.update(best_train=[math.inf] * R, scale=[1.0] * R)
             rows = tuple(state["running"])

@@ -73,3 +73,11 @@ def lbfgs(memory: int = 10, first_step: float = 0.1, max_step: float = 1.0) -> o
         return unravel(d), LBFGSState(state.count + 1, z, g, S, Y, valid)
 
     return optax.GradientTransformation(init, update)
+
+
+def forget_gradient(state: LBFGSState) -> LBFGSState:
+    """The state with its curvature pairs kept but no previous point: the next update stores no pair.
+    For a change of loss on the same parameters (autotune's switch to a tail risk): the pairs of the
+    old loss model the curvature of the new one where the two share a valley, and a pair across the
+    switch (y = g_new - g_old) would not be a curvature pair of either. Any leading (restart) axes."""
+    return state._replace(count=jnp.zeros_like(state.count))
