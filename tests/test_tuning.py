@@ -462,3 +462,18 @@ def test_ideal_model_poles_are_frozen_where_they_cannot_act():
     for change in ({"ideal_init": "plant"}, {"ideal_model": "zoh"}):
         c = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, **change))
         assert not {"p1", "p2", "p3"} & set(default_frozen(c)), change
+
+
+def test_the_report_warns_when_the_tuned_gains_saturate_or_diverge_on_held_out_plants():
+    """Measured: the PID tuned with the defaults on `realistic` saturates on 6 of 256 held-out plants
+    (docs/observers.md) that its 16 validation plants did not show; the report says so, with counts."""
+    from tuning.job import held_out_warnings
+    rep = lambda sat, div: {"tuning": {"validation_realizations": 16},
+                            "held_out": {"count": 256, "after": {"saturated_fraction": sat, "n_diverged": div}}}
+    assert held_out_warnings(rep(0.0, 0)) == []
+    assert held_out_warnings({"tuning": {}, "held_out": None}) == []
+    (w,) = held_out_warnings(rep(6 / 256, 0))
+    assert w.startswith("warning: the tuned gains saturate the driver on 6 of 256 held-out realizations (0.023)")
+    assert "16 validation realizations" in w
+    w = held_out_warnings(rep(0.0, 2))
+    assert w == ["warning: the tuned gains diverge on 2 of 256 held-out realizations"]

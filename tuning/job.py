@@ -402,6 +402,7 @@ def format_report(rep: TuneReport) -> str:
                 lines.append(f"{name:<8}RMS after the {held['settle_s']:g} s settling window (the loss's): mean / p95 / "
                              f"p99 / max " + " / ".join("-" if t[k] is None else f"{t[k]:.3e}"
                                                        for k in ("mean", "p95", "p99", "max")) + " m")
+    lines += held_out_warnings(r)
     for q in r["requirements"]:
         met = "met" if q["met"] else "NOT met"
         where = (f"held out: {q['held_out_fraction']:.3f} of realizations meet it, their {100 * q['quantile']:g}th "
@@ -411,6 +412,24 @@ def format_report(rep: TuneReport) -> str:
     lines.append(f"(tuning {r['tuning']['seconds']:.0f} s, evaluation {r['evaluation_seconds']:.0f} s; RMS of y - r "
                  f"after one period as in jaxslider robustness; requirements after {r['options']['settle']:g} s)")
     return "\n".join(lines)
+
+
+def held_out_warnings(report: dict) -> list[str]:
+    """A line for each way the tuned gains fail on held-out plants that the selection did not see:
+    driver saturation, divergence (a report dict of `tune`; [] without a held-out set)."""
+    held = report["held_out"]
+    if not held:
+        return []
+    a, n = held["after"], held["count"]
+    n_val = report["tuning"]["validation_realizations"]
+    out = []
+    if a["saturated_fraction"] > 0:
+        out.append(f"warning: the tuned gains saturate the driver on {round(a['saturated_fraction'] * n)} of {n} held-out "
+                   f"realizations ({a['saturated_fraction']:.3f}); the selection saw {n_val} validation realizations: "
+                   f"tune on more (--realizations, --val-realizations) or check with jaxslider robustness")
+    if a["n_diverged"] > 0:
+        out.append(f"warning: the tuned gains diverge on {a['n_diverged']} of {n} held-out realizations")
+    return out
 
 
 def check_freeze(freeze, fields=None) -> None:
