@@ -80,10 +80,10 @@ def test_an_unknown_optimizer_is_refused_in_one_line(capsys, tmp_path):
 
 def test_forget_gradient_keeps_the_curvature_and_stores_no_pair_across_a_change_of_loss():
     """f1 = a/2 |x|^2 for 2 steps (a plain one, then Newton's onto 0 from the pair y = a s: the model's
-    inverse Hessian is exactly I / a),
-    then the loss becomes f2 = a/2 |x - c|^2 (the same Hessian): after `forget_gradient` the next step
-    is Newton's, x -> c exactly, and the pair buffers are unchanged (no pair from g2 - g1); a fresh
-    state instead takes the plain first step (max component first_step)."""
+    inverse Hessian is exactly I / a), then the loss becomes f2 = a/2 |x - c|^2 (the same Hessian):
+    after `forget_gradient` the next step is Newton's, x -> c exactly, and the pair buffers are
+    unchanged (no pair from g2 - g1); a fresh state instead takes the plain first step (max component
+    first_step)."""
     from tuning.lbfgs import forget_gradient
     a, c = 40.0, jnp.asarray([0.3, -0.2, 0.05])
     f2 = lambda x: 0.5 * a * jnp.sum((x - c) ** 2)

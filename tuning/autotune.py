@@ -472,7 +472,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
       patience: stop after this many validations without a new best (0: never).
       risk: 'mean' | 'cvar:ALPHA' | 'worst' (risk.py), over the realizations' losses; the training
         minimises the mean before iteration `risk_from` (a tail risk then starts from the mean's
-        optimum: the optimiser's memory and step scale are reset there), the selection on validation
+        optimum: the step scale is reset there, L-BFGS forgets its last gradient but keeps its curvature
+        pairs, another optimizer restarts from its init), the selection on validation
         and patience (counted from `risk_from`) use `risk` throughout.
       requirements: 'NAME<=BOUND' strings or `Requirement`s, each to hold on a fraction `quantile` of
         the realizations, by an augmented Lagrangian of penalty `rho` (risk.py), from iteration
