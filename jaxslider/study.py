@@ -74,7 +74,7 @@ DEFAULT_BUDGET = 60.0  # [s] of tuning per structure
 DEFAULT_REALIZATIONS = 256  # held out, as `jaxslider robustness`
 # the tuner's options a study passes on (the same for every structure); the others keep tune's defaults
 TUNE_OPTIONS = ("realizations", "iterations", "horizon", "risk", "lr", "restarts", "patience", "settle",
-                "chatter_weight", "grad_quantizer", "optimizer", "explore")
+                "chatter_weight", "grad_quantizer", "optimizer", "explore", "stress")
 # the study tunes each structure by the gradient alone unless explore= is given: `jaxslider tune`'s
 # 40 CMA-ES generations take ~50 s of the default 60 s per structure on a 2-core CPU
 STUDY_EXPLORE = 0
@@ -103,17 +103,22 @@ class StudyReport(NamedTuple):
 
     @property
     def text(self) -> str:
+        from tuning.job import stress_lines
         from .commands.robustness import _table
         r = self.report
         lines = [f"study on {r['stage_file'] or r['preset']}: {len(r['structures'])} structures tuned ({r['budget']}), "
                  f"held out: {r['evaluation']['count']} realizations (robustness --seed {r['test_seed']}), "
                  f"{r['evaluation']['duration_s']:g} s" + ("; the SMC structures started from the tuned smc-nocomp loop"
                                                            if r["warm_start"] else ""), _table(r["evaluation"]), "",
-                 f"{'structure':<20}{'tuned':>6}{'iter.':>7}{'stopped':>12}{'seconds':>9}{'best val. risk':>16}"]
+                 f"{'structure':<20}{'tuned':>6}{'iter.':>7}{'stopped':>12}{'seconds':>9}{'best val. risk':>16}"
+                 f"{'stress corners failed':>23}"]
         for name, s in r["structures"].items():
-            t = s["tuning"]
+            t, st = s["tuning"], s.get("stress")
             lines.append(f"{name:<20}{len(s['free']):>6}{t['iterations']:>7}{t['stopped']:>12}{t['seconds']:>9.0f}"
-                         f"{t['best_validation_risk']:>16.4g}")
+                         f"{t['best_validation_risk']:>16.4g}"
+                         + (f"{len(st['after']['failed']):>16} of {st['count']:<4}" if st else f"{'-':>23}"))
+        lines += [f"{name}: {line}" for name, s in r["structures"].items() if s.get("stress")
+                  for line in stress_lines(s)[1:]]
         return "\n".join(lines)
 
     def plot(self, path=None):
@@ -214,7 +219,8 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
                                                                                       if n not in rep.report["frozen"]],
                              tuning={k: t[k] for k in ("iterations", "stopped", "seconds", "best_iteration",
                                                        "best_validation_risk", "validation_diverged")},
-                             gains={"start": _floats(g0), "tuned": _floats(rep.gains)})
+                             gains={"start": _floats(g0), "tuned": _floats(rep.gains)},
+                             stress=rep.report["stress"])
     say(f"evaluation: {test_realizations} held-out realizations (seed {test_seed}) x {len(names)} structures")
     confs = [robustness.Configuration(n, STRUCTURES[n].description, tuned[n], configs[n]) for n in names]
     evaluation, _ = robustness.run_study(confs, plant, spec, test_realizations, test_seed, chunk=chunk, n_devices=n_dev,

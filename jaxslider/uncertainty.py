@@ -26,18 +26,21 @@ Sampling methods: ``random`` (jax.random uniforms from the key; default), ``lhs`
 hypercube, scipy.stats.qmc.LatinHypercube) and ``sobol`` (scrambled Sobol,
 scipy.stats.qmc.Sobol; the balance properties need n a power of two). The qmc generators are
 seeded with an integer drawn from the key, so the same key gives the same sample.
+
+Stress corners (`stress_values`): every field at its q or 1 - q quantile, in the two-level design of
+`stress_design`; `jaxslider tune` checks its gains there (docs/tuning.md, "Stress corners").
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.linalg
 import scipy.stats
 
 from .plant import PLANT_SPECS, PlantParams
@@ -374,7 +377,38 @@ def sample_values(spec: UncertaintySpec, base: PlantParams, key, n: int, method:
     method = method or spec.sampling
     if method not in METHODS:
         raise SpecError(f"sampling method '{method}' is unknown (allowed: {', '.join(METHODS)})")
-    u = _uniforms(key, n, len(spec.params), method)
+    return _values(spec, base, _uniforms(key, n, len(spec.params), method))
+
+
+def stress_design(dim: int) -> np.ndarray:
+    """(n, dim) levels +-1 of a two-level resolution-IV design for dim >= 1 factors, n = 2^(ceil(log2 dim) + 1).
+
+    The columns are those of the Sylvester-Hadamard matrix of order n whose index has its top bit
+    set. Column i is (-1)^popcount(i & row), so the product of columns i and j is column i ^ j,
+    whose top bit is clear: no chosen column is the product of two others (no main effect aliased
+    with a two-factor interaction). Every column is balanced and every pair of columns takes each
+    of its four level combinations n / 4 times.
+    """
+    if isinstance(dim, bool) or int(dim) != dim or dim < 1:
+        raise ValueError(f"stress design: dim = {dim!r} must be an integer >= 1")
+    n = 2 << (int(dim) - 1).bit_length()
+    return scipy.linalg.hadamard(n)[:, n // 2:n // 2 + int(dim)].astype(np.int8)
+
+
+def stress_values(spec: UncertaintySpec, base: PlantParams, q: float) -> dict:
+    """{name: (n,) float64} stress corners: field j of corner i at its quantile 1 - q where
+    `stress_design`[i, j] = +1, else at q (q in (0, 0.5); absolute units, the spec's own bounds and
+    truncation). {} for a spec without fields."""
+    if not (isinstance(q, (int, float)) and 0 < q < 0.5):
+        raise SpecError(f"stress quantile = {q!r} must be in (0, 0.5)")
+    if not spec.params:
+        return {}
+    return _values(spec, base, np.where(stress_design(len(spec.params)) > 0, 1.0 - q, float(q)))
+
+
+def _values(spec: UncertaintySpec, base: PlantParams, u: np.ndarray) -> dict:
+    """{name: (n,) samples} of the spec's fields from the (n, dim) uniforms u (sample_values' checks)."""
+    n = u.shape[0]
     out = {}
     for j, (name, d) in enumerate(spec.params):
         nominal = float(getattr(base, name))

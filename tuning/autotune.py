@@ -70,6 +70,7 @@ from .risk import (Requirement, constraint_quantile, constraint_value, parse_req
 
 ACCEPT = 1.5  # an iterate whose training risk exceeds ACCEPT x its restart's best so far is rejected
 GROW = 1.2  # step-scale growth after an accepted iterate (halved after a rejected one), up to 1
+STRESS_BATCH = 8  # candidates run on the stress corners at once after the best (`_stress_pick`)
 BOUND_MARGIN = 1e-3  # fraction of a bounded range's width by which a start on a closed bound is moved inside
 
 
@@ -252,6 +253,7 @@ class TuneResult(NamedTuple):
     val_constraints: tuple = ()  # c of each requirement on validation at `gains`
     multipliers: tuple = ()  # final multipliers of the selected restart, one per requirement
     explored: dict | None = None  # the CMA-ES phase's record (explore.explore), None without one
+    stress_skipped: int = 0  # better validated iterates passed over because they fail a stress corner
 
 
 def _history_arrays(h: dict, r: int, m: int) -> History:
@@ -454,7 +456,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
              rho: float = 1.0, restarts: int = 1, spread: float = 0.5, stages=None, val_config=None,
              devices="auto", chunk: int = parallel.DEFAULT_CHUNK, smooth_quantizer: bool = True,
              time_budget: float | None = None, requirements_from: int = 0, risk_from: int = 0,
-             prune_at: int = 0, explore: int = 0, explore_sigma: float = 0.3, log=None) -> TuneResult:
+             prune_at: int = 0, explore: int = 0, explore_sigma: float = 0.3, stress: Realizations | None = None,
+             stress_candidates: int = 16, log=None) -> TuneResult:
     """Tune `gains0` (a NamedTuple of scalar gains) by gradient descent on `objective`.
 
     Args:
@@ -496,6 +499,11 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         KeyboardInterrupt; with resume=True an existing checkpoint of the same settings is continued.
       rollout_checkpoint: block size B for `rollout(..., checkpoint_every=)` (memory of long horizons);
         a stage of at most SHORT_HORIZON_BLOCKS x B periods is not checkpointed (`_checkpoint_block`).
+      stress: stress corners (`realizations.stress_set`) or None: after the loop the selected gains are
+        run on them; if |u| exceeds a corner's u_max or the run diverges, the validated iterates that
+        follow in the selection order (up to `stress_candidates` distinct ones, in batches of
+        STRESS_BATCH) are run too and the first that fails no corner is selected instead (none: the
+        best is kept). `TuneResult.stress_skipped` counts the iterates passed over.
       callback(k, record): called after iteration k with that iteration's record (dict).
     Returns a `TuneResult`; `history` holds every iteration, including those before a resume.
     """
@@ -511,6 +519,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     _check_int("risk_from", risk_from, 0)
     _check_int("prune_at", prune_at, 0)
     _check_int("explore", explore, 0)
+    _check_int("stress_candidates", stress_candidates, 0)
     if stages is None:
         _check_int("iterations", iterations, 1)
         stages = ((config, iterations),)
@@ -548,7 +557,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         spec = DEFAULT_SPEC if spec is None else spec
     train = realization_set(spec, plant, seed, n_train, TRAIN, sampling) if train is None else train
     val = realization_set(spec, plant, seed, n_val, VALIDATION, sampling) if val is None else val
-    delay = max(max_delay(train), max_delay(val))
+    delay = max(max_delay(train), max_delay(val), max_delay(stress) if stress is not None else 0)
     widen = lambda c: c if c.max_delay >= delay else dataclasses.replace(c, max_delay=delay)
     stages = tuple((widen(c), k) for c, k in stages)
     val_config = widen(val_config)
@@ -606,7 +615,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     state = dict(k=0, best_key=[1, math.inf], best_val=math.inf, best_iter=-1, best_restart=0,
                  best=gains_dict(start), best_c=[math.nan] * m, since=0, stopped="", elapsed=0.0,
                  lam=[[0.0] * m for _ in range(R)], scale=[1.0] * R, best_train=[math.inf] * R,
-                 best_c_train=[math.inf] * R, rejected=0, running=list(range(R)), best_key_r=[[1, math.inf]] * R)
+                 best_c_train=[math.inf] * R, rejected=0, running=list(range(R)), best_key_r=[[1, math.inf]] * R,
+                 validated=[])  # [key..., k, r, risk, c...] of every validated iterate (the stress check's order)
     if explored is not None:  # its seconds count in the budget
         state["elapsed"] = time.perf_counter() - t_explore
     z_good = z  # each restart's last accepted iterate (step rejection)
@@ -690,6 +700,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                 for r in rows:
                     worst_c = float(np.max(v_c[r])) if m else -math.inf
                     key = [0, v_loss[r]] if worst_c <= 0 else [1, worst_c]
+                    if math.isfinite(key[1]):
+                        state["validated"].append(key + [k, r, v_loss[r]] + v_c[r].tolist())
                     if math.isfinite(key[1]) and key < state["best_key_r"][r]:
                         state["best_key_r"][r] = key
                     if math.isfinite(key[1]) and key < state["best_key"]:
@@ -734,6 +746,23 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         state["stopped"] = "iterations"
     save()
     gains_type = type(gains0)
+    skipped = 0
+    if stress is not None and state["validated"]:
+        def stress_failures(cands):  # (n,) corners failed by each candidate's gains
+            G, n_c = int(np.shape(stress.keys)[0]), len(cands)
+            cands = cands + cands[-1:] * (STRESS_BATCH - n_c if n_c > 1 else 0)  # one program per batch size
+            lay = _layout(stress, tuple(range(len(cands))), mesh, chunk)
+            g = gains_type(**{n: np.asarray([hist["gains"][n][c[2]][c[3]] for c in cands], np.float64) for n in fields})
+            t = val_map(lay.gains(g), lay.plants, lay.keys)
+            E = len(cands) * G
+            bad = np.asarray(t.diverged)[:E] | ~(np.asarray(t.max_abs_u)[:E] <= np.asarray(lay.plants.u_max)[:E])
+            return bad.reshape(len(cands), G).sum(axis=1)[:n_c]
+        pick, skipped = _stress_pick(state["validated"], lambda c: tuple(hist["gains"][n][c[2]][c[3]] for n in fields),
+                                     stress_failures, stress_candidates)
+        if skipped:
+            k_p, r_p = pick[2], pick[3]
+            state.update(best_key=pick[:2], best_val=pick[4], best_iter=k_p, best_restart=r_p, best_c=pick[5:],
+                         best={n: hist["gains"][n][k_p][r_p] for n in fields})
     to_gains = lambda d: gains_type(**{k: jnp.asarray(d[k], jnp.float64) for k in fields})
     r = state["best_restart"]
     final = jax.tree.map(lambda a: jnp.asarray(a[r]), _gains_of(z, transforms=static_tr))
@@ -741,7 +770,31 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     return TuneResult(gains=to_gains(state["best"]), best_val_loss=state["best_val"], best_iteration=state["best_iter"],
                       final_gains=final, history=_history_arrays(hist, r, m), stopped=state["stopped"], free=free,
                       best_restart=r, feasible=all(c <= 0 for c in best_c), val_constraints=best_c,
-                      multipliers=tuple(np.asarray(state["lam"]).reshape(R, m)[r].tolist()), explored=explored)
+                      multipliers=tuple(np.asarray(state["lam"]).reshape(R, m)[r].tolist()), explored=explored,
+                      stress_skipped=skipped)
+
+
+def _stress_pick(validated: list, gains_of: Callable, failures: Callable, limit: int):
+    """(entry, skipped): of the validated entries ([key..., k, r, ...]) in selection order, the first
+    whose gains fail no stress corner and how many distinct better ones were passed over; the best
+    is run alone, then up to `limit` more distinct ones in batches of STRESS_BATCH. (best, 0) when
+    the best passes or none of those run does. failures(entries) -> (n,) corners failed by each."""
+    order, seen = [], set()
+    for e in sorted(validated):
+        g = gains_of(e)
+        if g not in seen:
+            seen.add(g)
+            order.append(e)
+        if len(order) > limit:
+            break
+    if failures(order[:1])[0] == 0:
+        return order[0], 0
+    for i in range(1, len(order), STRESS_BATCH):
+        f = failures(order[i:i + STRESS_BATCH])
+        ok = np.flatnonzero(f == 0)
+        if ok.size:
+            return order[i + int(ok[0])], i + int(ok[0])
+    return order[0], 0
 
 
 def _spread(x, ix, R: int, fill) -> np.ndarray:

@@ -33,7 +33,7 @@ DEFAULTS = dict(
     risk="mean", require=(), require_quantile=0.99, restarts=4, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
     penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="lbfgs", prune_at=10, explore=40,
-    startup_weight="auto",
+    startup_weight="auto", stress=0.01,
 )
 OPTIMIZERS = ("adam", "lbfgs")
 EXIT_INFEASIBLE = 3
@@ -193,7 +193,10 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         (generations of CMA-ES on the training risk before the gradient, its best point the restarts'
         centre; 0: none; tuning/explore.py), startup_weight ('auto' | W in [0, 1]: weight of the mean square error
         before settle in the tracking term, objective.py; 'auto' = settle / duration, the start-up's
-        share of the evaluation run, so the validation loss tracks its whole-run RMS; 0: not seen).
+        share of the evaluation run, so the validation loss tracks its whole-run RMS; 0: not seen),
+        stress (tail quantile q of the stress corners, every field of the spec at its q or 1 - q quantile,
+        `uncertainty.stress_design`: the selection takes the best validated iterate that fails none of
+        them, `autotune(stress=)`, and the report gives the starting and tuned gains on them; 0: none).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
@@ -213,7 +216,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     import jax
     from .autotune import autotune
     from .objective import Objective
-    from .realizations import TRAIN, VALIDATION, realization_set
+    from .realizations import TRAIN, VALIDATION, realization_set, stress_set
 
     gains0, plant, cfg = (setup_done if setup_done is not None
                           else setup(preset, gains, overrides, o["seed"], duration=duration, dt=dt, stage=stage))
@@ -266,7 +269,8 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                    spread=o["spread"], devices=n_dev, time_budget=o["budget"],
                    smooth_quantizer=o["grad_quantizer"] == "noise", validate_every=o["validate_every"],
                    rho=o["penalty"], requirements_from=int(o["require_start"] * o["iterations"]) if reqs else 0,
-                   risk_from=int(o["risk_start"] * o["iterations"]), prune_at=o["prune_at"], explore=o["explore"], log=say)
+                   risk_from=int(o["risk_start"] * o["iterations"]), prune_at=o["prune_at"], explore=o["explore"],
+                   stress=stress_set(spec, plant, o["seed"], o["stress"]) if o["stress"] else None, log=say)
     t_tune = time.perf_counter() - t0
     h = res.history
     say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {t_tune:.0f} s; best validation risk "
@@ -275,6 +279,10 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     t1 = time.perf_counter()
     held = _held_out(gains0, res.gains, plant, cfg, spec, sampling, test_seed, n_test, n_dev, obj, reqs,
                      o["require_quantile"]) if n_test else None
+    stress = (_stress(gains0, res.gains, plant, cfg, spec, o["seed"], o["stress"], n_dev, obj)
+              if o["stress"] else None)
+    if stress:
+        stress["skipped"] = res.stress_skipped
     t_eval = time.perf_counter() - t1
     requirements = []
     for j, r in enumerate(reqs):
@@ -297,7 +305,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                                                                          if k != "trace"},
                               validation_diverged=int(h.val_diverged[res.best_iteration]) if res.best_iteration >= 0
                               else n_val),
-                  held_out=held, requirements=requirements, evaluation_seconds=t_eval,
+                  held_out=held, stress=stress, requirements=requirements, evaluation_seconds=t_eval,
                   gains={"before": _floats(gains0), "after": _floats(res.gains)})
     note = (f"jaxslider tune ({where}): risk {risk}, {len(h.iteration)} iterations ({res.stopped}), best on validation at "
             f"{res.best_iteration}; {n_train} training / {n_val} validation realizations, horizon {o['horizon']:g} s; "
@@ -325,15 +333,21 @@ def held_out_terms(gains_list, plant, cfg, spec, sampling, test_seed, n, n_dev, 
     """Per-realization `objective.Terms` (numpy, (n,) leaves) of each gains on the study's sample, with
     the tuning's definitions (window after obj.settle, true quantiser), sharded over n_dev devices
     by the tuner's own validation program (`autotune._terms_map`: compiled once per setting)."""
+    from .realizations import study_set
+    return _terms_on(gains_list, cfg, study_set(spec, plant, test_seed, n, sampling), n_dev, obj)
+
+
+def _terms_on(gains_list, cfg, real, n_dev, obj) -> list:
+    """Per-realization `objective.Terms` (numpy, (n,) leaves) of each gains on the realizations `real`."""
     import jax
     from .autotune import _terms_map
-    from .realizations import max_delay, study_set
-    test = study_set(spec, plant, test_seed, n, sampling)
-    c2 = dataclasses.replace(cfg, max_delay=max(cfg.max_delay, max_delay(test)))
+    from .realizations import max_delay
+    n = int(np.shape(real.keys)[0])
+    c2 = dataclasses.replace(cfg, max_delay=max(cfg.max_delay, max_delay(real)))
     mesh = parallel.make_mesh(n_dev)
     fmap = _terms_map(c2, obj, mesh, parallel.DEFAULT_CHUNK)
     idx = parallel.pad_index(n, parallel.padded(n, mesh))
-    plants, keys = jax.tree.map(lambda a: np.asarray(a)[idx], test.plants), np.asarray(test.keys)[idx]
+    plants, keys = jax.tree.map(lambda a: np.asarray(a)[idx], real.plants), np.asarray(real.keys)[idx]
     out = []
     for g in gains_list:
         t = fmap(jax.tree.map(lambda a: np.full(idx.shape, float(a)), g), plants, keys)
@@ -402,7 +416,7 @@ def format_report(rep: TuneReport) -> str:
                 lines.append(f"{name:<8}RMS after the {held['settle_s']:g} s settling window (the loss's): mean / p95 / "
                              f"p99 / max " + " / ".join("-" if t[k] is None else f"{t[k]:.3e}"
                                                        for k in ("mean", "p95", "p99", "max")) + " m")
-    lines += held_out_warnings(r)
+    lines += held_out_warnings(r) + stress_lines(r)
     for q in r["requirements"]:
         met = "met" if q["met"] else "NOT met"
         where = (f"held out: {q['held_out_fraction']:.3f} of realizations meet it, their {100 * q['quantile']:g}th "
@@ -412,6 +426,64 @@ def format_report(rep: TuneReport) -> str:
     lines.append(f"(tuning {r['tuning']['seconds']:.0f} s, evaluation {r['evaluation_seconds']:.0f} s; RMS of y - r "
                  f"after one period as in jaxslider robustness; requirements after {r['options']['settle']:g} s)")
     return "\n".join(lines)
+
+
+COMMON_MIN = 8
+
+
+def _stress(gains0, gains, plant, cfg, spec, seed, q, n_dev, obj) -> dict | None:
+    """The starting (before) and tuned (after) gains on the spec's stress corners (`realizations.stress_set`;
+    the tuner's selection already prefers gains that fail none, `autotune(stress=)`):
+    per gains the corners where |u| exceeds the driver's u_max or the run diverges, their common
+    levels (the fields at the same end of their range in all of them, when at least COMMON_MIN fail:
+    of k corners a field shares its level by chance with probability 2^(1 - k)) and the worst tracking RMS
+    after the settling window [m]. None for a spec without fields."""
+    from jaxslider import uncertainty
+    from .realizations import stress_set
+    corners = stress_set(spec, plant, seed, q)
+    if corners is None:
+        return None
+    levels = uncertainty.stress_design(len(spec.params))
+    names = [name for name, _ in spec.params]
+    u_max = np.asarray(corners.plants.u_max)
+    out = dict(quantile=q, count=int(levels.shape[0]))
+    for label, t in zip(("before", "after"), _terms_on([gains0, gains], cfg, corners, n_dev, obj)):
+        bad = np.asarray(t.diverged) | ~(np.asarray(t.max_abs_u) <= u_max)
+        idx = np.flatnonzero(bad)
+        common = [dict(field=names[j], level="high" if levels[idx[0], j] > 0 else "low",
+                       value=float(np.asarray(getattr(corners.plants, names[j]))[idx[0]]),
+                       nominal=float(getattr(plant, names[j])) if d.relative else None)
+                  for j, (_, d) in enumerate(spec.params) if idx.size >= COMMON_MIN and np.all(levels[idx, j] == levels[idx[0], j])]
+        rms = np.where(bad, np.nan, np.asarray(t.rms_error))
+        out[label] = dict(failed=idx.tolist(), common=common,
+                          worst_rms=float(np.nanmax(rms)) if not bad.all() else None,
+                          max_abs_voltage=float(np.nanmax(np.where(np.isfinite(t.max_abs_u), t.max_abs_u, np.nan)))
+                          if np.isfinite(t.max_abs_u).any() else None)
+    return out
+
+
+def stress_lines(report: dict) -> list[str]:
+    """The stress corners' lines of the report (a report dict of `tune`; [] without corners)."""
+    s = report.get("stress")
+    if not s:
+        return []
+    q, n = s["quantile"], s["count"]
+    end = lambda c: f"{100 * (q if c['level'] == 'low' else 1 - q):g} %"
+    val = lambda c: f"{c['value'] / c['nominal']:.3g} x nominal" if c["nominal"] else f"{c['value']:.4g}"
+    fails = lambda g: (f"saturate or diverge on {len(g['failed'])} of the {n} stress corners" + (", all with " + " and ".join(
+        f"{c['field']} at {end(c)} ({val(c)})" for c in g["common"]) if g["common"] else ""))
+    head = (f"stress corners: {n} plants, each field of the spec at its {100 * q:g} % or {100 * (1 - q):g} % quantile, "
+            f"every pair of fields in all four combinations (uncertainty.stress_design)")
+    a, b = s["after"], s["before"]
+    before = "the starting gains " + (fails(b) if b["failed"] else "keep all within u_max")
+    skipped = (f" (the selection passed over {s['skipped']} iterate(s) of lower validation risk that fail some)"
+               if s.get("skipped") else "")
+    if not a["failed"]:
+        return [f"{head}: the tuned gains keep all within u_max{skipped}, worst tracking RMS {a['worst_rms']:.3e} m; "
+                f"{before}"]
+    return [f"{head}; {before}",
+            f"warning: the tuned gains {fails(a)}: check that the stage cannot reach them "
+            f"(narrow the spec) or choose another structure (jaxslider study)"]
 
 
 def held_out_warnings(report: dict) -> list[str]:
@@ -476,6 +548,9 @@ def check_options(o: dict) -> None:
         raise ValueError(f"--chatter-weight = {o['chatter_weight']!r} must be finite and >= 0")
     if not (isinstance(o["penalty"], (int, float)) and math.isfinite(o["penalty"]) and o["penalty"] > 0):
         raise ValueError(f"--penalty = {o['penalty']!r} must be finite and > 0")
+    if not (isinstance(o["stress"], (int, float)) and not isinstance(o["stress"], bool)
+            and (o["stress"] == 0 or 0 < o["stress"] < 0.5)):
+        raise ValueError(f"--stress = {o['stress']!r} must be 0 (no check) or a quantile in (0, 0.5)")
     if not (math.isfinite(o["spread"]) and o["spread"] >= 0):
         raise ValueError(f"--spread = {o['spread']!r} must be finite and >= 0")
     if not (math.isfinite(o["settle"]) and 0 <= o["settle"] < o["horizon"]):

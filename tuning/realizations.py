@@ -14,6 +14,9 @@ key = PRNGKey(test_seed) for the held-out set, which is therefore the very sampl
 
     train = realization_set(spec, base, seed, 8, TRAIN)
     test  = study_set(spec, base, test_seed, 64)
+    corners = stress_set(spec, base, seed, 0.01)   # every field at its 1 % or 99 % quantile
+
+The stress corners' noise keys come from the seed's STRESS stream.
 """
 from __future__ import annotations
 
@@ -28,7 +31,7 @@ from jaxslider.robustness import noise_keys
 
 # Disjoint streams of one seed: fold_in(PRNGKey(seed), which). The held-out set uses the study's
 # split(PRNGKey(test_seed)) recipe instead, a different derivation, so it never equals either.
-TRAIN, VALIDATION = 0, 1
+TRAIN, VALIDATION, STRESS = 0, 1, 2
 
 
 class Realizations(NamedTuple):
@@ -61,6 +64,17 @@ def realization_set(spec, base: PlantParams, seed: int, n: int, which: int = TRA
 def study_set(spec, base: PlantParams, seed: int, n: int, method: str | None = None) -> Realizations:
     """The n realizations of ``jaxslider robustness --seed SEED --realizations N`` (held-out set)."""
     return realizations(spec, base, jax.random.PRNGKey(seed), n, method)  # robustness.study_keys(seed)
+
+
+def stress_set(spec, base: PlantParams, seed: int, q: float) -> Realizations | None:
+    """The stress corners of the spec (`uncertainty.stress_values`: each field at its q or 1 - q
+    quantile, q in (0, 0.5)) with noise keys of the seed's STRESS stream; None for a spec without fields."""
+    values = uncertainty.stress_values(spec, base, q)
+    if not values:
+        return None
+    n = len(next(iter(values.values())))
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), STRESS)
+    return Realizations(uncertainty.stack_plants(base, values, n), noise_keys(key, n))
 
 
 def max_delay(real: Realizations) -> int:

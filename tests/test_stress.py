@@ -1,0 +1,112 @@
+"""Stress corners: the two-level design (checked by brute force), the corners' values (scipy's
+quantiles) and `jaxslider tune`'s check of the gains on them (a driver limit that fails by design)."""
+import itertools
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from jaxslider import get_preset, uncertainty
+from jaxslider.cli import main
+from tuning.realizations import stress_set
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3, 4, 5, 8, 9, 16, 17])
+def test_the_design_is_balanced_pairwise_complete_and_no_column_is_a_product_of_two(dim):
+    X = uncertainty.stress_design(dim).astype(int)
+    n = X.shape[0]
+    assert X.shape == (n, dim) and set(np.unique(X)) <= {-1, 1}
+    assert n // 2 >= dim and (n == 2 or n // 4 < dim)  # the smallest such power of two
+    assert np.all(X.sum(axis=0) == 0)  # balanced
+    for i, j in itertools.combinations(range(dim), 2):  # every pair in all four combinations, n / 4 times each
+        combos = {(a, b): 0 for a in (-1, 1) for b in (-1, 1)}
+        for a, b in zip(X[:, i], X[:, j]):
+            combos[(a, b)] += 1
+        assert set(combos.values()) == {n // 4}, (i, j, combos)
+    for i, j, k in itertools.permutations(range(dim), 3):  # resolution IV: no main effect is an interaction
+        assert not np.array_equal(X[:, i] * X[:, j], X[:, k])
+    assert len({tuple(r) for r in X}) == n  # no corner twice
+
+
+def test_the_corners_sit_at_each_fields_quantiles():
+    q = 0.02
+    spec = uncertainty.parse_spec({"params": {
+        "m": {"dist": "normal", "std": 0.03, "low": 0.95, "high": 1.1, "relative": True},
+        "c": {"dist": "lognormal", "log_std": 0.3, "relative": True},
+        "dist_freq": {"dist": "uniform", "low": 5.0, "high": 50.0},
+        "quantum": {"dist": "choice", "values": [5e-10, 1e-9, 2e-9], "probs": [0.25, 0.5, 0.25]}}})
+    base = get_preset("realistic").plant
+    v = uncertainty.stress_values(spec, base, q)
+    X = uncertainty.stress_design(4)
+    m0, c0 = float(base.m), float(base.c)
+    a, b = (0.95 - 1) / 0.03, (1.1 - 1) / 0.03
+    m_ref = m0 * (1 + 0.03 * scipy.stats.truncnorm.ppf(np.where(X[:, 0] > 0, 1 - q, q), a, b))
+    np.testing.assert_allclose(v["m"], m_ref, rtol=1e-12)
+    c_ref = scipy.stats.lognorm.ppf(np.where(X[:, 1] > 0, 1 - q, q), 0.3, scale=c0)
+    np.testing.assert_allclose(v["c"], c_ref, rtol=1e-12)
+    np.testing.assert_allclose(v["dist_freq"], np.where(X[:, 2] > 0, 50 - 45 * q, 5 + 45 * q), rtol=1e-12)
+    np.testing.assert_array_equal(v["quantum"], np.where(X[:, 3] > 0, 2e-9, 5e-10))
+    corners = stress_set(spec, base, 0, q)
+    np.testing.assert_array_equal(np.asarray(corners.plants.m), v["m"])
+    assert np.asarray(corners.keys).shape == (8, 2) and len({tuple(k) for k in np.asarray(corners.keys)}) == 8
+    assert stress_set(uncertainty.UncertaintySpec(), base, 0, q) is None
+    for bad in (0.0, 0.5, -0.1, float("nan")):
+        with pytest.raises(uncertainty.SpecError, match="stress quantile"):
+            uncertainty.stress_values(spec, base, bad)
+
+
+def test_tune_reports_the_corners_where_the_driver_limit_is_exceeded_and_their_common_level(tmp_path, capsys):
+    """u_max is 1 nV on the corners where its column of the design is low (any control action exceeds
+    it) and 1 kV elsewhere (never reached): exactly those 8 of 16 corners fail, and u_max low is the
+    one level they share (any other column is balanced within them)."""
+    import json
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({"params": {
+        "u_max": {"dist": "choice", "values": [1e-9, 1e3]},
+        **{f: {"dist": "normal", "std": 0.01, "relative": True} for f in ("m", "c", "R", "L")}}}))
+    out, report = tmp_path / "g.json", tmp_path / "r.json"
+    rc = main(["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "1",
+               "--test-realizations", "0", "--iterations", "1", "--explore", "0", "--restarts", "1", "--no-progress",
+               "--spec", str(spec), "--checkpoint-dir", "", "--out", str(out), "--report", str(report)])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    s = json.loads(report.read_text())["stress"]
+    j = uncertainty.load_spec(spec).names.index("u_max")  # the spec's own field order
+    low = np.flatnonzero(uncertainty.stress_design(5)[:, j] < 0).tolist()
+    assert s["count"] == 16 and s["quantile"] == 0.01
+    for g in ("before", "after"):
+        assert s[g]["failed"] == low
+        assert s[g]["common"] == [dict(field="u_max", level="low", value=1e-9, nominal=None)]
+        assert s[g]["worst_rms"] > 0
+    assert ("warning: the tuned gains saturate or diverge on 8 of the 16 stress corners, all with u_max at 1 % "
+            "(1e-09)") in text, text
+    rc = main(["tune", "--stress", "0.5", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "--stress = 0.5 must be 0 (no check) or a quantile in (0, 0.5)" in err
+
+
+def test_the_selection_takes_the_first_iterate_in_its_order_that_fails_no_corner():
+    from tuning.autotune import STRESS_BATCH, _stress_pick
+    # [feasible flag, risk, k, r, risk]; gains of entry = its k (k = 3 twice: one distinct candidate)
+    entries = [[0, 0.10 + 0.01 * i, k, 0, 0.10 + 0.01 * i] for i, k in enumerate([5, 3, 3, 7, 1, 2, 4, 6, 8, 9, 10, 11, 12])]
+    entries.reverse()  # given in any order: sorted by key
+    runs = []
+
+    def failures(fail):
+        def f(es):
+            runs.append([e[2] for e in es])
+            return np.array([int(e[2] in fail) for e in es])
+        return f
+
+    gains_of = lambda e: (e[2],)
+    runs.clear()
+    pick, skipped = _stress_pick(entries, gains_of, failures(set()), 16)
+    assert pick[2] == 5 and skipped == 0 and runs == [[5]]  # the best passes: run alone, kept
+    runs.clear()
+    pick, skipped = _stress_pick(entries, gains_of, failures({5, 3, 7}), 16)
+    assert pick[2] == 1 and skipped == 3  # 5, 3 (once), 7 passed over
+    assert runs == [[5], [3, 7, 1, 2, 4, 6, 8, 9][:STRESS_BATCH]]
+    runs.clear()
+    pick, skipped = _stress_pick(entries, gains_of, failures(set(range(20))), 4)
+    assert pick[2] == 5 and skipped == 0  # none passes: the best is kept
+    assert runs == [[5], [3, 7, 1, 2]]  # at most `limit` more distinct candidates run
