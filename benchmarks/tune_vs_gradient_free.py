@@ -48,7 +48,9 @@ realizations (VALIDATION stream, the full 2 s run, true quantiser), as `tune` se
 tuner validates the gains of every iteration; a gradient-free tuner validates its best-so-far
 candidate (lowest training loss) whenever it has changed, at most once per 12 candidates (CMA-ES:
 once per generation), and the start (Table 1) first, as the gradient tuner's iteration 0 does --
-inside its budget.
+inside its budget. Then, as `tune --stress` (`--stress Q`, default tune's 0.01; 0: off), if the
+selected gains fail a stress corner of the spec (|u| > u_max or diverged), the first validated
+candidate in that order that fails none (`autotune._stress_pick`; its seconds count).
 
 Loss evaluations are counted in forward-equivalents: one = the training loss of one candidate
 (N realizations, 0.5 s, forward). The gradient worker measures, after its run and outside the
@@ -193,13 +195,11 @@ class BatchLoss:
         g = from_unconstrained(z, P["transforms"])
         return type(g)(**{k: np.asarray(v, np.float64) for k, v in g._asdict().items()})
 
-    def __call__(self, Z):
-        """(risk (n,), diverged realizations (n,)) of the candidates."""
+    def terms(self, Z):
+        """Per-element terms ((n, B) numpy leaves) of the candidates."""
         import jax
-        import jax.numpy as jnp
 
         from tuning import parallel
-        from tuning.risk import risk_value
         np = self.np
         g = self.gains(Z)
         n, B = int(np.shape(g.p1)[0]), self.B
@@ -208,9 +208,20 @@ class BatchLoss:
         cand, per = np.repeat(np.arange(n), B)[idx], np.tile(np.arange(B), n)[idx]
         terms = self.map(jax.tree.map(lambda a: a[cand], g), jax.tree.map(lambda a: a[per], self.plants),
                          self.keys[per])
-        loss = np.asarray(terms.loss)[:E].reshape(n, B)
-        div = np.asarray(terms.diverged)[:E].reshape(n, B).sum(axis=1)
-        return np.asarray(risk_value(jnp.asarray(loss), self.risk), np.float64), div
+        return jax.tree.map(lambda a: np.asarray(a)[:E].reshape(n, B), terms)
+
+    def __call__(self, Z):
+        """(risk (n,), diverged realizations (n,)) of the candidates."""
+        import jax.numpy as jnp
+
+        from tuning.risk import risk_value
+        t = self.terms(Z)
+        return self.np.asarray(risk_value(jnp.asarray(t.loss), self.risk), self.np.float64), t.diverged.sum(axis=1)
+
+    def failures(self, Z):
+        """(n,) realizations on which each candidate exceeds u_max or diverges (the stress check's rule)."""
+        t = self.terms(Z)
+        return (t.diverged | ~(t.max_abs_u <= self.plants.u_max[None, :])).sum(axis=1)
 
 
 def z_vector(P) -> list:
@@ -235,7 +246,7 @@ def run_gradient(s: dict, budget, explore: int = 0) -> dict:
                horizon=s["horizon"], settle=s["settle"], chatter_weight=s["chatter_weight"], test_realizations=0,
                startup_weight=s.get("startup_weight", 0.0),
                devices=s["devices"], budget=None if budget is None else float(budget), explore=explore, progress=False,
-               log=log)
+               stress=s.get("stress", 0), log=log)
     h, rep = res.result.history, res.report
     n_it = int(len(h.iteration))
     # a gradient (and a validation) per running restart and iteration: NaN marks a pruned restart
@@ -250,7 +261,7 @@ def run_gradient(s: dict, budget, explore: int = 0) -> dict:
                 val_best=float(res.result.best_val_loss), val_diverged=rep["tuning"]["validation_diverged"],
                 steps=n_it, step_unit="iterations", gradients=n_grad, forward_evals=ex.get("evaluations", 0),
                 validations=n_valid, explore=ex or None,
-                best_step=int(res.result.best_iteration), cost=cost,
+                best_step=int(res.result.best_iteration), cost=cost, stress_skipped=res.result.stress_skipped,
                 history=dict(elapsed=h.elapsed.tolist(), train=h.train_loss.tolist(), val=h.val_loss.tolist()))
 
 
@@ -334,6 +345,7 @@ def run_gradient_free(name: str, s: dict, budget: float) -> dict:
         search = OptunaSearch(z0, s["seed"], list(P["free"]), max(1, -(-fwd.mesh.devices.size * fwd.chunk // fwd.B)))
     st = dict(evals=0, validations=0, steps=0, best_train=math.inf, best_row=None, validated=True, since=0,
               best_val=math.inf, val_row=z0, val_div=None, val_step=-1)
+    validated, rows_v = [], []  # [0, risk, step, row index, risk] of every validation (tune's stress-check order)
     hist = dict(elapsed=[], evals=[], train=[], val=[])
     t_val = [0.0]
 
@@ -343,6 +355,9 @@ def run_gradient_free(name: str, s: dict, budget: float) -> dict:
         t_val[0] = time.perf_counter() - t1
         st["validations"] += 1
         st["validated"], st["since"] = True, 0
+        if math.isfinite(v[0]):
+            validated.append([0, float(v[0]), step, len(rows_v), float(v[0])])
+            rows_v.append(list(st["best_row"]))
         if math.isfinite(v[0]) and v[0] < st["best_val"]:
             st.update(best_val=float(v[0]), val_row=st["best_row"], val_div=int(d[0]), val_step=step)
 
@@ -379,13 +394,28 @@ def run_gradient_free(name: str, s: dict, budget: float) -> dict:
     if not st["validated"]:  # the last best-so-far, inside the reserve kept for it
         validate(st["steps"])
         record()
+    skipped = 0
+    if s.get("stress", 0) and validated:  # tune's selection rule: the best validated that fails no stress corner
+        from tuning.autotune import _stress_pick
+        from tuning.realizations import stress_set
+        import dataclasses
+
+        from tuning.realizations import max_delay
+        c_set = stress_set(P["spec"], P["plant"], s["seed"], s["stress"])
+        cfg = P["cfg_val"]
+        corners = BatchLoss(P, c_set, cfg if cfg.max_delay >= max_delay(c_set)
+                            else dataclasses.replace(cfg, max_delay=max_delay(c_set)))
+        pick, skipped = _stress_pick(validated, lambda e: tuple(rows_v[e[3]]),
+                                     lambda es: corners.failures([rows_v[e[3]] for e in es]), 16)
+        if skipped:
+            st.update(best_val=pick[1], val_row=rows_v[pick[3]], val_step=pick[2])
     seconds = elapsed()
     gains = val.gains([st["val_row"]])
     return dict(tuner=name, seconds=seconds, stopped=stopped, gains={k: float(v[0]) for k, v in gains._asdict().items()},
                 train_start=st["train_start"], train_best=st["best_train"], val_best=st["best_val"],
                 val_diverged=st["val_div"], steps=st["steps"], step_unit="generations" if name == "cma" else "batches",
                 gradients=0, forward_evals=st["evals"], validations=st["validations"], best_step=st["val_step"],
-                popsize=getattr(search, "popsize", None), batch=getattr(search, "batch", None),
+                popsize=getattr(search, "popsize", None), batch=getattr(search, "batch", None), stress_skipped=skipped,
                 restarts=getattr(search, "restarts", None), history=hist)
 
 
@@ -439,7 +469,7 @@ def held_out(s: dict, results: dict) -> dict:
     from tuning.job import held_out_terms, settled_rms_stats
     settled = held_out_terms([c.gains for c in confs], P["plant"], P["cfg"], P["spec"], None, s["test_seed"],
                              s["held_out"], P["n_dev"],  # "after settling": tune's default window, whatever --settle
-                             dataclasses.replace(P["obj"], settle=tune_defaults()["settle"]))
+                             dataclasses.replace(P["obj"], settle=s["settle"] if s["quick"] else tune_defaults()["settle"]))
     out = {}
     for (name, c), t in zip(study["configurations"].items(), settled):
         out[name] = {k: c[k] for k in ("tracking_rms", "max_abs_error", "max_abs_voltage", "saturated_fraction",
@@ -544,6 +574,8 @@ def parse_args(argv):
     p.add_argument("--settle", type=float, default=None, metavar="S",
                    help="the loss's settling window [s] for every tuner (default tune's 0.05; 0: the whole run, "
                         "as the held-out tracking RMS)")
+    p.add_argument("--stress", type=float, default=None, metavar="Q",
+                   help="stress corners of every tuner's selection, as tune --stress (default: tune's, 0.01; 0: none)")
     p.add_argument("--json", metavar="FILE", help="write settings, machine, every tuner's run and the held-out study")
     p.add_argument("--quick", action="store_true", help="smoke run: 0.05 s runs, 0.02 s horizon, 2 realizations, "
                                                          "5 s budget, 8 held out")
@@ -594,7 +626,8 @@ def parse_args(argv):
                       settle=pick("settle") if a.settle is None else a.settle, chatter_weight=pick("chatter_weight"),
                       startup_weight=d.get("startup_weight", 0.0) if a.startup_weight is None else a.startup_weight, seed=a.seed,
                       test_seed=a.test_seed, held_out=held, devices=a.devices, quick=a.quick,
-                      explore=base["explore"] if a.explore is None else a.explore)
+                      explore=base["explore"] if a.explore is None else a.explore,
+                      stress=d.get("stress", 0) if a.stress is None else a.stress)
     return a
 
 
