@@ -218,21 +218,23 @@ DEVICE_RUN = textwrap.dedent("""
     from jaxslider import get_preset, uncertainty
     from tuning.autotune import autotune
     from tuning.objective import Objective
+    from tuning.realizations import stress_set
 
     def device_run(devices):
         gains, plant, cfg = get_preset("realistic")
         cfg = dataclasses.replace(cfg, duration=0.03)
+        spec = uncertainty.default_spec("realistic")
         r = autotune(gains, plant, cfg, n_train=3, n_val=3, seed=1, iterations=3, objective=Objective(settle=0.005),
-                     patience=0, progress=False, spec=uncertainty.default_spec("realistic"), learning_rate=0.1,
-                     restarts=2, risk="cvar:0.5", requirements=["chatter<=1e-6"], devices=devices)
+                     patience=0, progress=False, spec=spec, learning_rate=0.1, restarts=2, risk="cvar:0.5",
+                     requirements=["chatter<=1e-6"], devices=devices, stress=stress_set(spec, plant, 1, 0.01))
         return dict(gains=[float(x).hex() for x in r.gains], val=float(r.best_val_loss).hex(),
-                    train=[float(x).hex() for x in r.history.train_loss_all.ravel()])
+                    train=[float(x).hex() for x in r.history.train_loss_all.ravel()], skipped=r.stress_skipped)
 """)
 
 
 def test_one_and_two_devices_give_the_same_gains_bit_for_bit(tiny):
     """One device in this process, two forced CPU devices in a child process: the same gains, best
-    validation and training risks bit for bit."""
+    validation and training risks bit for bit, and the same stress-corner selection."""
     space = {}
     exec(DEVICE_RUN, space)
     one = space["device_run"](1)
