@@ -406,7 +406,7 @@ def run_gradient_free(name: str, s: dict, budget: float) -> dict:
         corners = BatchLoss(P, c_set, cfg if cfg.max_delay >= max_delay(c_set)
                             else dataclasses.replace(cfg, max_delay=max_delay(c_set)))
         pick, skipped = _stress_pick(validated, lambda e: tuple(rows_v[e[3]]),
-                                     lambda es: corners.failures([rows_v[e[3]] for e in es]), 16)
+                                     lambda es: corners.failures([rows_v[e[3]] for e in es]))
         if skipped:
             st.update(best_val=pick[1], val_row=rows_v[pick[3]], val_step=pick[2])
     seconds = elapsed()

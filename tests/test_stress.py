@@ -85,28 +85,36 @@ def test_tune_reports_the_corners_where_the_driver_limit_is_exceeded_and_their_c
     assert rc == 2 and err.count("\n") == 1 and "--stress = 0.5 must be 0 (no check) or a quantile in (0, 0.5)" in err
 
 
-def test_the_selection_takes_the_first_iterate_in_its_order_that_fails_no_corner():
+def test_the_selection_takes_the_best_ranked_iterate_it_finds_that_fails_no_corner():
     from tuning.autotune import STRESS_BATCH, _stress_pick
-    # [feasible flag, risk, k, r, risk]; gains of entry = its k (k = 3 twice: one distinct candidate)
-    entries = [[0, 0.10 + 0.01 * i, k, 0, 0.10 + 0.01 * i] for i, k in enumerate([5, 3, 3, 7, 1, 2, 4, 6, 8, 9, 10, 11, 12])]
+    assert STRESS_BATCH == 8
+    # 70 distinct gains (k = 0..69, the risk rising with k) and one duplicate of k = 3
+    entries = [[0, 0.1 + 0.001 * k, k, 0, 0.1 + 0.001 * k] for k in range(70)] + [[0, 0.1035, 3, 1, 0.1035]]
     entries.reverse()  # given in any order: sorted by key
     runs = []
 
-    def failures(fail):
+    def failures(failing):
         def f(es):
             runs.append([e[2] for e in es])
-            return np.array([int(e[2] in fail) for e in es])
+            return np.array([int(failing(e[2])) for e in es])
         return f
 
     gains_of = lambda e: (e[2],)
+    pick, rank = _stress_pick(entries, gains_of, failures(lambda k: False))
+    assert pick[2] == 0 and rank == 0 and runs == [[0]]  # the best passes: run alone, kept
     runs.clear()
-    pick, skipped = _stress_pick(entries, gains_of, failures(set()), 16)
-    assert pick[2] == 5 and skipped == 0 and runs == [[5]]  # the best passes: run alone, kept
+    pick, rank = _stress_pick(entries, gains_of, failures(lambda k: k != 3))  # not monotone: only rank 3 passes
+    assert pick[2] == 3 and rank == 3 and runs == [[0], list(range(1, 9))]
     runs.clear()
-    pick, skipped = _stress_pick(entries, gains_of, failures({5, 3, 7}), 16)
-    assert pick[2] == 1 and skipped == 3  # 5, 3 (once), 7 passed over
-    assert runs == [[5], [3, 7, 1, 2, 4, 6, 8, 9][:STRESS_BATCH]]
+    pick, rank = _stress_pick(entries, gains_of, failures(lambda k: k < 11))  # the first 11 fail
+    assert pick[2] == 11 and rank == 11
+    assert runs == [[0], list(range(1, 9)), [16, 32, 64, 69], [9, 10, 11, 12, 13, 14, 15]]
     runs.clear()
-    pick, skipped = _stress_pick(entries, gains_of, failures(set(range(20))), 4)
-    assert pick[2] == 5 and skipped == 0  # none passes: the best is kept
-    assert runs == [[5], [3, 7, 1, 2]]  # at most `limit` more distinct candidates run
+    pick, rank = _stress_pick(entries, gains_of, failures(lambda k: k < 69))  # only the last passes
+    assert pick[2] == 69 and rank == 69 and len(runs) == 4
+    runs.clear()
+    pick, rank = _stress_pick(entries, gains_of, failures(lambda k: True))  # none passes: the best is kept
+    assert pick[2] == 0 and rank == 0 and len(runs) == 3
+    runs.clear()
+    pick, rank = _stress_pick(entries[-3:], gains_of, failures(lambda k: k == 0))  # k = 0, 1, 2
+    assert pick[2] == 1 and runs == [[0], [1, 2]]

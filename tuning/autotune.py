@@ -457,7 +457,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
              devices="auto", chunk: int = parallel.DEFAULT_CHUNK, smooth_quantizer: bool = True,
              time_budget: float | None = None, requirements_from: int = 0, risk_from: int = 0,
              prune_at: int = 0, explore: int = 0, explore_sigma: float = 0.3, stress: Realizations | None = None,
-             stress_candidates: int = 16, log=None) -> TuneResult:
+             log=None) -> TuneResult:
     """Tune `gains0` (a NamedTuple of scalar gains) by gradient descent on `objective`.
 
     Args:
@@ -500,10 +500,10 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
       rollout_checkpoint: block size B for `rollout(..., checkpoint_every=)` (memory of long horizons);
         a stage of at most SHORT_HORIZON_BLOCKS x B periods is not checkpointed (`_checkpoint_block`).
       stress: stress corners (`realizations.stress_set`) or None: after the loop the selected gains are
-        run on them; if |u| exceeds a corner's u_max or the run diverges, the validated iterates that
-        follow in the selection order (up to `stress_candidates` distinct ones, in batches of
-        STRESS_BATCH) are run too and the first that fails no corner is selected instead (none: the
-        best is kept). `TuneResult.stress_skipped` counts the iterates passed over.
+        run on them; if |u| exceeds a corner's u_max or the run diverges, validated iterates further
+        down the selection order are run too (`_stress_pick`: the next STRESS_BATCH, then a gallop
+        over the rest) and the best-ranked one found that fails no corner is selected instead (none:
+        the best is kept). `TuneResult.stress_skipped` counts the distinct iterates of lower risk passed over.
       callback(k, record): called after iteration k with that iteration's record (dict).
     Returns a `TuneResult`; `history` holds every iteration, including those before a resume.
     """
@@ -519,7 +519,6 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     _check_int("risk_from", risk_from, 0)
     _check_int("prune_at", prune_at, 0)
     _check_int("explore", explore, 0)
-    _check_int("stress_candidates", stress_candidates, 0)
     if stages is None:
         _check_int("iterations", iterations, 1)
         stages = ((config, iterations),)
@@ -758,7 +757,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
             bad = np.asarray(t.diverged)[:E] | ~(np.asarray(t.max_abs_u)[:E] <= np.asarray(lay.plants.u_max)[:E])
             return bad.reshape(len(cands), G).sum(axis=1)[:n_c]
         pick, skipped = _stress_pick(state["validated"], lambda c: tuple(hist["gains"][n][c[2]][c[3]] for n in fields),
-                                     stress_failures, stress_candidates)
+                                     stress_failures)
         if skipped:
             k_p, r_p = pick[2], pick[3]
             state.update(best_key=pick[:2], best_val=pick[4], best_iter=k_p, best_restart=r_p, best_c=pick[5:],
@@ -774,27 +773,36 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                       stress_skipped=skipped)
 
 
-def _stress_pick(validated: list, gains_of: Callable, failures: Callable, limit: int):
-    """(entry, skipped): of the validated entries ([key..., k, r, ...]) in selection order, the first
-    whose gains fail no stress corner and how many distinct better ones were passed over; the best
-    is run alone, then up to `limit` more distinct ones in batches of STRESS_BATCH. (best, 0) when
-    the best passes or none of those run does. failures(entries) -> (n,) corners failed by each."""
+def _stress_pick(validated: list, gains_of: Callable, failures: Callable):
+    """(entry, rank): the validated entry ([key..., k, r, ...]) to select and its rank among the distinct
+    validated gains in selection order (rank 0: the best, selected if it fails no stress corner).
+    Otherwise the best-ranked passing one found in at most three batches of STRESS_BATCH = b: ranks
+    1 .. b; then, if none passes, a gallop over the rest of the order (ranks 2b, 4b, 8b, ... and the
+    last) and b ranks evenly spaced between the last failing one checked and the first passing one.
+    Passing is not monotone in rank (measured: ranks 1, 2 failing, 3 passing), hence the near ranks
+    one by one. (best, 0) when none run passes. failures(entries) -> (n,) corners failed by each."""
     order, seen = [], set()
     for e in sorted(validated):
         g = gains_of(e)
         if g not in seen:
             seen.add(g)
             order.append(e)
-        if len(order) > limit:
-            break
+    n, b = len(order), STRESS_BATCH
+
+    def first_passing(ranks):
+        ranks = [r for r in ranks if 0 < r < n]
+        return next((r for r, f in zip(ranks, failures([order[r] for r in ranks]) if ranks else ()) if f == 0), None)
+
     if failures(order[:1])[0] == 0:
         return order[0], 0
-    for i in range(1, len(order), STRESS_BATCH):
-        f = failures(order[i:i + STRESS_BATCH])
-        ok = np.flatnonzero(f == 0)
-        if ok.size:
-            return order[i + int(ok[0])], i + int(ok[0])
-    return order[0], 0
+    p = first_passing(range(1, b + 1))
+    if p is None and n > b + 1:
+        far = sorted({min(b * 2**j, n - 1) for j in range(1, b)} | {n - 1})[:b]
+        p = first_passing(far)
+        if p is not None:
+            lo = max([b] + [r for r in far if r < p])
+            p = first_passing(sorted({int(round(x)) for x in np.linspace(lo, p, b + 2)[1:-1]} - {lo, p})) or p
+    return (order[0], 0) if p is None else (order[p], p)
 
 
 def _spread(x, ix, R: int, fill) -> np.ndarray:

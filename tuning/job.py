@@ -195,8 +195,8 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         before settle in the tracking term, objective.py; 'auto' = settle / duration, the start-up's
         share of the evaluation run, so the validation loss tracks its whole-run RMS; 0: not seen),
         stress (tail quantile q of the stress corners, every field of the spec at its q or 1 - q quantile,
-        `uncertainty.stress_design`: the selection takes the best validated iterate that fails none of
-        them, `autotune(stress=)`, and the report gives the starting and tuned gains on them; 0: none).
+        `uncertainty.stress_design`: the selection takes a validated iterate that fails none of them, the
+        best it finds, `autotune(stress=)`, and the report gives the starting and tuned gains on them; 0: none).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
@@ -476,8 +476,8 @@ def stress_lines(report: dict) -> list[str]:
             f"every pair of fields in all four combinations (uncertainty.stress_design)")
     a, b = s["after"], s["before"]
     before = "the starting gains " + (fails(b) if b["failed"] else "keep all within u_max")
-    skipped = (f" (the selection passed over {s['skipped']} iterate(s) of lower validation risk that fail some)"
-               if s.get("skipped") else "")
+    skipped = (f" (the selection went {s['skipped']} iterate(s) down its validation order: the better ones it "
+               f"checked fail some)" if s.get("skipped") else "")
     if not a["failed"]:
         return [f"{head}: the tuned gains keep all within u_max{skipped}, worst tracking RMS {a['worst_rms']:.3e} m; "
                 f"{before}"]
