@@ -254,6 +254,7 @@ class TuneResult(NamedTuple):
     multipliers: tuple = ()  # final multipliers of the selected restart, one per requirement
     explored: dict | None = None  # the CMA-ES phase's record (explore.explore), None without one
     stress_skipped: int = 0  # better validated iterates passed over because they fail a stress corner
+    val_loss_unchecked: float = math.nan  # the best validation risk before the stress check
 
 
 def _history_arrays(h: dict, r: int, m: int) -> History:
@@ -745,7 +746,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         state["stopped"] = "iterations"
     save()
     gains_type = type(gains0)
-    skipped = 0
+    skipped, unchecked = 0, state["best_val"]
     if stress is not None and state["validated"]:
         def stress_failures(cands):  # (n,) corners failed by each candidate's gains
             G, n_c = int(np.shape(stress.keys)[0]), len(cands)
@@ -770,7 +771,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                       final_gains=final, history=_history_arrays(hist, r, m), stopped=state["stopped"], free=free,
                       best_restart=r, feasible=all(c <= 0 for c in best_c), val_constraints=best_c,
                       multipliers=tuple(np.asarray(state["lam"]).reshape(R, m)[r].tolist()), explored=explored,
-                      stress_skipped=skipped)
+                      stress_skipped=skipped, val_loss_unchecked=unchecked)
 
 
 def _stress_pick(validated: list, gains_of: Callable, failures: Callable):

@@ -282,7 +282,8 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     stress = (_stress(gains0, res.gains, plant, cfg, spec, o["seed"], o["stress"], n_dev, obj)
               if o["stress"] else None)
     if stress:
-        stress["skipped"] = res.stress_skipped
+        stress.update(skipped=res.stress_skipped, validation_risk=res.best_val_loss,
+                      validation_risk_unchecked=res.val_loss_unchecked)
     t_eval = time.perf_counter() - t1
     requirements = []
     for j, r in enumerate(reqs):
@@ -476,8 +477,9 @@ def stress_lines(report: dict) -> list[str]:
             f"every pair of fields in all four combinations (uncertainty.stress_design)")
     a, b = s["after"], s["before"]
     before = "the starting gains " + (fails(b) if b["failed"] else "keep all within u_max")
-    skipped = (f" (the selection went {s['skipped']} iterate(s) down its validation order: the better ones it "
-               f"checked fail some)" if s.get("skipped") else "")
+    skipped = (f" (the selection went {s['skipped']} iterate(s) down its validation order, the better ones it "
+               f"checked failing some: validation risk {s['validation_risk']:.4g} against the best's "
+               f"{s['validation_risk_unchecked']:.4g})" if s.get("skipped") else "")
     if not a["failed"]:
         return [f"{head}: the tuned gains keep all within u_max{skipped}, worst tracking RMS {a['worst_rms']:.3e} m; "
                 f"{before}"]
