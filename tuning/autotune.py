@@ -34,6 +34,9 @@ multipliers are updated from them; the best gains over restarts and iterations a
 before infeasible, then the lower risk) and the run stops after `patience` validations without a
 new best, at the end of the iterations, or when `time_budget` seconds have passed. `stages` runs
 a horizon schedule: ((config_1, iterations_1), (config_2, iterations_2), ...), e.g. 0.5 s then 2 s.
+With `stress` corners (`realizations.stress_set`) the selection is then checked on them: gains that
+exceed u_max or diverge on one give way to the best-ranked validated iterate found that does not
+(`_stress_pick`; docs/tuning.md, "Stress corners").
 Everything is deterministic for a seed (full batch, no sampling during the run) and does not
 depend on the number of devices (bit for bit).
 

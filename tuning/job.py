@@ -281,9 +281,9 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                      o["require_quantile"]) if n_test else None
     stress = (_stress(gains0, res.gains, plant, cfg, spec, o["seed"], o["stress"], n_dev, obj)
               if o["stress"] else None)
-    if stress:
-        stress.update(skipped=res.stress_skipped, validation_risk=res.best_val_loss,
-                      validation_risk_unchecked=res.val_loss_unchecked)
+    if stress:  # the validation risks only where the rule chose (both are then finite)
+        stress.update(skipped=res.stress_skipped, **(dict(validation_risk=res.best_val_loss,
+                      validation_risk_unchecked=res.val_loss_unchecked) if res.stress_skipped else {}))
     t_eval = time.perf_counter() - t1
     requirements = []
     for j, r in enumerate(reqs):
