@@ -33,8 +33,8 @@ candidates as one batch of (candidate x realization) elements with per-element g
 every device by `tuning.parallel.element_map` as autotune's validation is (so they use every core,
 as the gradient tuner does). A diverged realization counts with the objective's penalty loss.
 
-Equal budget. `--budget auto` (default) runs the gradient tuner first and gives every other tuner
-T = its tuning seconds (the report's `tuning.seconds`: the tuning loop, from after the realizations
+Equal budget. `--budget auto` (default) runs the gradient tuner first (without it, the hybrid) and
+gives every other tuner T = its tuning seconds (the report's `tuning.seconds`: the tuning loop, from after the realizations
 are drawn to the selected gains, compilation and validation included). Every tuner runs in a fresh
 Python process (nothing compiled by one is reused by another) and its clock starts at the same
 point: compilation counts for everyone. A gradient-free tuner does not start a generation (or
@@ -50,7 +50,10 @@ candidate (lowest training loss) whenever it has changed, at most once per 12 ca
 once per generation), and the start (Table 1) first, as the gradient tuner's iteration 0 does --
 inside its budget. Then, as `tune --stress` (`--stress Q`, default tune's 0.01; 0: off), if the
 selected gains fail a stress corner of the spec (|u| > u_max or diverged), the first validated
-candidate in that order that fails none (`autotune._stress_pick`; its seconds count).
+candidate in that order that fails none (`autotune._stress_pick`; its seconds count). `--scan-corners`
+then runs every validated point of a gradient-free tuner on the corners (outside its budget) and holds
+out the best-ranked stable one as well, if the walk missed it: how much of a comparison hangs on the
+walk. `--tuner-seed K` changes the gradient-free optimisers' seeds and not the problem's.
 
 Loss evaluations are counted in forward-equivalents: one = the training loss of one candidate
 (N realizations, 0.5 s, forward). The gradient worker measures, after its run and outside the
@@ -340,9 +343,9 @@ def run_gradient_free(name: str, s: dict, budget: float) -> dict:
     z0 = z_vector(P)
     if name == "cma":
         from tuning.explore import CMASearch
-        search = CMASearch(z0, s["seed"])
+        search = CMASearch(z0, s.get("tuner_seed", s["seed"]))
     else:  # candidates per batch: enough to fill one group of devices x chunk elements
-        search = OptunaSearch(z0, s["seed"], list(P["free"]), max(1, -(-fwd.mesh.devices.size * fwd.chunk // fwd.B)))
+        search = OptunaSearch(z0, s.get("tuner_seed", s["seed"]), list(P["free"]), max(1, -(-fwd.mesh.devices.size * fwd.chunk // fwd.B)))
     st = dict(evals=0, validations=0, steps=0, best_train=math.inf, best_row=None, validated=True, since=0,
               best_val=math.inf, val_row=z0, val_div=None, val_step=-1)
     validated, rows_v = [], []  # [0, risk, step, row index, risk] of every validation (tune's stress-check order)
@@ -410,13 +413,30 @@ def run_gradient_free(name: str, s: dict, budget: float) -> dict:
         if skipped:
             st.update(best_val=pick[1], val_row=rows_v[pick[3]], val_step=pick[2])
     seconds = elapsed()
+    scan = None
+    if s.get("stress", 0) and s.get("scan_corners") and validated:  # outside the budget: every validated point
+        order, seen = [], set()  # _stress_pick's order: distinct gains, best validation first
+        for e in sorted(validated):
+            if tuple(rows_v[e[3]]) not in seen:
+                seen.add(tuple(rows_v[e[3]]))
+                order.append(e)
+        fails = [int(f) for i in range(0, len(order), 8)
+                 for f in corners.failures([rows_v[e[3]] for e in order[i:i + 8]])]
+        scan = dict(points=[dict(rank=i, step=e[2], val=e[1], failed=f) for i, (e, f) in enumerate(zip(order, fails))])
+        stable = next((i for i, f in enumerate(fails) if f == 0), None)
+        if stable is not None:
+            scan.update(stable_rank=stable, gains_stable={k: float(v[0]) for k, v in
+                                                          val.gains([rows_v[order[stable][3]]])._asdict().items()})
+        log(f"   {name} corner scan: {sum(f == 0 for f in fails)} of {len(fails)} validated points keep every corner; "
+            f"best-ranked stable: {'none' if stable is None else f'rank {stable} (validation {order[stable][1]:.4g})'}")
     gains = val.gains([st["val_row"]])
     return dict(tuner=name, seconds=seconds, stopped=stopped, gains={k: float(v[0]) for k, v in gains._asdict().items()},
                 train_start=st["train_start"], train_best=st["best_train"], val_best=st["best_val"],
                 val_diverged=st["val_div"], steps=st["steps"], step_unit="generations" if name == "cma" else "batches",
                 gradients=0, forward_evals=st["evals"], validations=st["validations"], best_step=st["val_step"],
                 popsize=getattr(search, "popsize", None), batch=getattr(search, "batch", None), stress_skipped=skipped,
-                restarts=getattr(search, "restarts", None), history=hist)
+                restarts=getattr(search, "restarts", None), tuner_seed=s.get("tuner_seed", s["seed"]), corner_scan=scan,
+                history=hist)
 
 
 def run_tuner(name: str, s: dict, budget) -> dict:
@@ -464,6 +484,10 @@ def held_out(s: dict, results: dict) -> dict:
     for name, r in results.items():
         confs.append(robustness.Configuration(name, name, G(**{k: jnp.asarray(v, jnp.float64) for k, v in r["gains"].items()}),
                                               P["cfg"]))
+        scan = r.get("corner_scan") or {}
+        if scan.get("gains_stable") and scan.get("stable_rank") != r.get("stress_skipped"):  # the scan found another point
+            confs.append(robustness.Configuration(name + "-stable", name + " (corner scan)", G(**{
+                k: jnp.asarray(v, jnp.float64) for k, v in scan["gains_stable"].items()}), P["cfg"]))
     t0 = time.perf_counter()
     study, _ = robustness.run_study(confs, P["plant"], P["spec"], s["held_out"], s["test_seed"], n_devices=P["n_dev"])
     from tuning.job import held_out_terms, settled_rms_stats
@@ -491,7 +515,9 @@ def table(results: dict, held: dict, cost: dict) -> list[str]:
              "held-out RMS mean / p95 / p99 / max [nm] | the same after settling | saturated / diverged |",
              "|---|---|---|---|---|---|---|---|---|"]
     n = held["count"]
-    rows = [("Table 1", None, "table1")] + [(k, r, k) for k, r in results.items()]
+    rows = [("Table 1", None, "table1")] + [(k, r, k) for k, r in results.items()] + [
+        (f"{k[:-7]}: best corner-stable validated point (scan, rank {results[k[:-7]]['corner_scan']['stable_rank']})",
+         None, k) for k in held["configurations"] if k.endswith("-stable")]
     for label, r, key in rows:
         h = held["configurations"][key]
         t = h["tracking_rms"]
@@ -524,8 +550,8 @@ def ratios(held: dict, results: dict) -> dict:
     for a in ("gradient", "hybrid"):
         if a not in results:
             continue
-        for k in results:
-            if k == a or (a == "hybrid" and k == "gradient"):
+        for k in held["configurations"]:
+            if k in (a, "table1") or (a == "hybrid" and k == "gradient"):
                 continue
             out[f"{a} / {k}"] = r = {}
             for metric, prefix in (("tracking_rms", ""), ("tracking_rms_settled", "settled_")):
@@ -560,7 +586,7 @@ def machine() -> dict:
 
 def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--budget", default=None, help="seconds per tuner, or 'auto': the gradient tuner's own time (default)")
+    p.add_argument("--budget", default=None, help="seconds per tuner, or 'auto': the gradient tuner's own time (without it the hybrid's; default)")
     p.add_argument("--held-out", type=int, default=None, metavar="N", help="held-out realizations (default 256)")
     p.add_argument("--seed", type=int, default=0, help="training / validation seed and optimisers' seeds (default 0)")
     p.add_argument("--test-seed", type=int, default=1000, help="held-out seed, as robustness --seed (default 1000)")
@@ -576,6 +602,11 @@ def parse_args(argv):
                         "as the held-out tracking RMS)")
     p.add_argument("--stress", type=float, default=None, metavar="Q",
                    help="stress corners of every tuner's selection, as tune --stress (default: tune's, 0.01; 0: none)")
+    p.add_argument("--tuner-seed", type=int, default=None, metavar="K",
+                   help="seed of the gradient-free optimisers (default --seed; the problem stays --seed's)")
+    p.add_argument("--scan-corners", action="store_true",
+                   help="after a gradient-free run (outside its budget): every validated point on the stress corners; "
+                        "the best-ranked stable one is held out too ('NAME-stable')")
     p.add_argument("--json", metavar="FILE", help="write settings, machine, every tuner's run and the held-out study")
     p.add_argument("--quick", action="store_true", help="smoke run: 0.05 s runs, 0.02 s horizon, 2 realizations, "
                                                          "5 s budget, 8 held out")
@@ -598,11 +629,12 @@ def parse_args(argv):
             budget = math.nan
         if not (math.isfinite(budget) and budget > 0):
             p.error(f"--budget: '{a.budget}' must be 'auto' or seconds > 0")
-    elif "gradient" not in tuners:
-        p.error("--budget auto takes the gradient tuner's time: include gradient in --tuners or give seconds")
-    if tuners[0] != "gradient" and "gradient" in tuners:
-        tuners.remove("gradient")
-        tuners.insert(0, "gradient")
+    elif "gradient" not in tuners and "hybrid" not in tuners:
+        p.error("--budget auto takes the gradient tuner's time: include gradient or hybrid in --tuners or give seconds")
+    lead = "gradient" if "gradient" in tuners else "hybrid" if "hybrid" in tuners else None
+    if lead and tuners[0] != lead:  # the budget's tuner first
+        tuners.remove(lead)
+        tuners.insert(0, lead)
     held = base["held_out"] if a.held_out is None else a.held_out
     if a.settle is not None and not (math.isfinite(a.settle) and a.settle >= 0):
         p.error("--settle must be seconds >= 0")
@@ -619,7 +651,7 @@ def parse_args(argv):
                 __import__(need)
             except ImportError:
                 p.error(f"tuner {t} needs the '{need}' package: pip install -e '.[bench]'")
-    a.tuner_list, a.budget_value = tuners, budget
+    a.tuner_list, a.budget_value, a.lead = tuners, budget, lead
     d = tune_defaults()
     pick = lambda k: d[k] if base[k] is None else base[k]
     a.settings = dict(duration=base["duration"], horizon=pick("horizon"), realizations=pick("realizations"),
@@ -627,7 +659,8 @@ def parse_args(argv):
                       startup_weight=d.get("startup_weight", 0.0) if a.startup_weight is None else a.startup_weight, seed=a.seed,
                       test_seed=a.test_seed, held_out=held, devices=a.devices, quick=a.quick,
                       explore=base["explore"] if a.explore is None else a.explore,
-                      stress=d.get("stress", 0) if a.stress is None else a.stress)
+                      stress=d.get("stress", 0) if a.stress is None else a.stress,
+                      tuner_seed=a.seed if a.tuner_seed is None else a.tuner_seed, scan_corners=a.scan_corners)
     return a
 
 
@@ -660,7 +693,7 @@ def main(argv=None) -> int:
     cost = {}
     with tempfile.TemporaryDirectory(prefix="tune_vs_gf_") as tmp:
         for name in a.tuner_list:
-            b = results["gradient"]["seconds"] if budget == "auto" and name != "gradient" else (
+            b = results[a.lead]["seconds"] if budget == "auto" and name != a.lead else (
                 None if budget == "auto" else budget)
             log(f"== {name}: budget {'its own (auto)' if b is None else f'{b:.1f} s'}")
             try:
@@ -674,12 +707,12 @@ def main(argv=None) -> int:
                 cost = r["cost"]
             log(f"   {name}: {r['seconds']:.1f} s, training {r['train_start']:.4g} -> {r['train_best']:.4g}, "
                 f"validation {r['val_best']:.4g}")
-    T = results["gradient"]["seconds"] if budget == "auto" else budget
+    T = results[a.lead]["seconds"] if budget == "auto" else budget
     log(f"== held out: {s['held_out']} realizations, seed {s['test_seed']}")
     held = held_out(s, results)
     rat = ratios(held, results)
 
-    print(f"\nbudget: {T:.1f} s per tuner ({'the gradient tuner’s own tuning time' if a.budget_value == 'auto' else '--budget'}; "
+    print(f"\nbudget: {T:.1f} s per tuner ({f'the {a.lead} tuner’s own tuning time' if a.budget_value == 'auto' else '--budget'}; "
           f"wall clock from after the realizations are drawn, compilation and validation included, each tuner in a "
           f"fresh process{'' if not a.in_process else ' -- NOT here: --in-process'})")
     if cost:

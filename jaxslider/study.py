@@ -74,7 +74,7 @@ DEFAULT_BUDGET = 60.0  # [s] of tuning per structure
 DEFAULT_REALIZATIONS = 256  # held out, as `jaxslider robustness`
 # the tuner's options a study passes on (the same for every structure); the others keep tune's defaults
 TUNE_OPTIONS = ("realizations", "iterations", "horizon", "risk", "lr", "restarts", "patience", "settle",
-                "chatter_weight", "grad_quantizer", "optimizer", "explore", "stress")
+                "chatter_weight", "grad_quantizer", "optimizer", "explore", "stress", "repair")
 # the study tunes each structure by the gradient alone unless explore= is given: `jaxslider tune`'s
 # 40 CMA-ES generations take ~50 s of the default 60 s per structure on a 2-core CPU
 STUDY_EXPLORE = 0
@@ -220,7 +220,7 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
                              tuning={k: t[k] for k in ("iterations", "stopped", "seconds", "best_iteration",
                                                        "best_validation_risk", "validation_diverged")},
                              gains={"start": _floats(g0), "tuned": _floats(rep.gains)},
-                             stress=rep.report["stress"])
+                             stress=rep.report["stress"], repair=rep.report["repair"])
     say(f"evaluation: {test_realizations} held-out realizations (seed {test_seed}) x {len(names)} structures")
     confs = [robustness.Configuration(n, STRUCTURES[n].description, tuned[n], configs[n]) for n in names]
     evaluation, _ = robustness.run_study(confs, plant, spec, test_realizations, test_seed, chunk=chunk, n_devices=n_dev,

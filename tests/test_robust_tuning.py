@@ -198,6 +198,56 @@ def test_a_violated_requirement_is_met_after_tuning(tiny):
     assert res.best_val_loss > free.best_val_loss  # the requirement costs tracking
 
 
+def test_the_scenarios_requirement_is_the_worst_voltage_over_them_alone():
+    """autotune(scenarios=): the user's requirements over the plants only, the scenarios' one (the last)
+    the largest |u| over the scenarios only; a diverged scenario violates it by 1 + diverged_loss."""
+    from tuning.autotune import _constraints
+    from tuning.objective import Terms
+    rng = np.random.default_rng(0)
+    vals = {f: rng.uniform(0.5, 2.0, (2, 5)) for f in Terms._fields if f != "diverged"}  # 3 plants, 2 scenarios
+    diverged = np.zeros((2, 5), bool)
+    diverged[1, 4] = True
+    t = Terms(**{k: jnp.asarray(v) for k, v in vals.items()}, diverged=jnp.asarray(diverged))
+    obj = Objective()
+    c = np.asarray(_constraints(t, (Requirement("chatter", 1.2), Requirement("max_voltage", 1.5)), obj, 0.5, 2))
+    np.testing.assert_allclose(c[:, 0], np.log(np.quantile(vals["chatter"][:, :3], 0.5, axis=1) / 1.2), rtol=1e-12)
+    assert c[0, 1] == pytest.approx(np.log(vals["max_abs_u"][0, 3:].max() / 1.5), rel=1e-12)
+    assert c[1, 1] == pytest.approx(np.log(1 + obj.diverged_loss), rel=1e-12)
+
+
+def _scenario(tiny, u_max_of):
+    """The tiny problem's first validation plant as a scenario, its u_max set by u_max_of(max |u| of the
+    unconstrained optimum on it) [V]."""
+    gains, plant, cfg, kw, free = tiny
+    val = realization_set(kw["spec"], plant, kw["seed"], kw["n_val"], 1)
+    one = Realizations(*jax.tree.map(lambda a: np.asarray(a)[:1], val))
+    u = float(batch_terms(free.gains, one, cfg, kw["objective"]).max_abs_u[0])
+    return one._replace(plants=one.plants._replace(u_max=np.asarray([u_max_of(u)]))), u
+
+
+def test_scenarios_that_hold_leave_the_optimum_unchanged(tiny):
+    gains, plant, cfg, kw, free = tiny
+    scen, _ = _scenario(tiny, lambda u: 1e3 * u)
+    res = autotune(gains, plant, cfg, scenarios=scen, **kw)
+    assert res.feasible and res.multipliers == (0.0,) and res.best_iteration == free.best_iteration
+    np.testing.assert_allclose(res.history.train_loss, free.history.train_loss, rtol=1e-9)  # the risk: plants only
+    for name in gains._fields:
+        assert float(getattr(res.gains, name)) == pytest.approx(float(getattr(free.gains, name)), rel=1e-9), name
+
+
+def test_a_violated_scenario_is_met_from_the_unconstrained_optimum(tiny):
+    """The repair pass's mechanism: from the optimum, which exceeds the scenario's driver limit by > 25 %,
+    the scenario's requirement brings |u| on it within the limit (the risk need not rise: the 20
+    iterations of the optimum did not converge, and 40 more go on lowering it)."""
+    gains, plant, cfg, kw, free = tiny
+    scen, u = _scenario(tiny, lambda u: 0.8 * u)
+    res = autotune(free.gains, plant, cfg, scenarios=scen, **{**kw, "iterations": 40})
+    # at the start |u| > 1.25 x the limit: with the lower limit the driver saturates and the loop asks more
+    assert res.history.val_constraints[0, -1] > np.log(1 / 0.8)
+    assert res.feasible and res.val_constraints[-1] <= 0, res.val_constraints
+    assert float(batch_terms(res.gains, scen, cfg, kw["objective"]).max_abs_u[0]) <= 0.8 * u
+
+
 def test_cvar_tuning_lowers_the_tail_it_is_asked_to(tiny):
     gains, plant, cfg, kw, free = tiny
     res = autotune(gains, plant, cfg, risk="worst", **kw)

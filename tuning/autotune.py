@@ -67,7 +67,7 @@ from .checkpoint import (CHECKPOINT_FILE, HIST_SCALARS, empty_history, fingerpri
 from . import parallel
 from .lbfgs import LBFGSState, forget_gradient
 from .objective import Objective, realization_jacobian, realization_terms, smooth_quantiser
-from .realizations import TRAIN, VALIDATION, Realizations, max_delay, realization_set
+from .realizations import TRAIN, VALIDATION, Realizations, concat, max_delay, realization_set
 from .risk import (Requirement, constraint_quantile, constraint_value, parse_requirement, parse_risk, quantile_weights,
                    risk_value, risk_weights, update_multiplier)
 
@@ -258,6 +258,7 @@ class TuneResult(NamedTuple):
     explored: dict | None = None  # the CMA-ES phase's record (explore.explore), None without one
     stress_skipped: int = 0  # better validated iterates passed over because they fail a stress corner
     val_loss_unchecked: float = math.nan  # the best validation risk before the stress check
+    stress_failed: tuple = ()  # indices of the stress corners the selected gains fail
 
 
 def _history_arrays(h: dict, r: int, m: int) -> History:
@@ -303,11 +304,30 @@ def _constraint_metric(terms, req: Requirement, obj: Objective):
     return jnp.where(bad, req.bound * (1.0 + obj.diverged_loss), g)
 
 
-def _constraints(terms, reqs, obj, q):
-    """(R, m) c of each requirement over the (R, B) terms."""
+def _scopes(reqs, q: float, scenarios: int):
+    """(requirement, columns, quantile) of each requirement over the (R, B) terms: the user's on the
+    first B - scenarios realizations at quantile q; with scenarios > 0 the last requirement is the
+    scenarios' own (`autotune(scenarios=)`), on the last `scenarios` realizations at quantile 1."""
+    main = slice(0, -scenarios) if scenarios else slice(None)
+    return [(r, slice(-scenarios, None), 1.0) if scenarios and j == len(reqs) - 1 else (r, main, q)
+            for j, r in enumerate(reqs)]
+
+
+def _cols(terms, cols: slice):
+    return jax.tree.map(lambda a: a[:, cols], terms)
+
+
+def _constraints(terms, reqs, obj, q, scenarios: int = 0):
+    """(R, m) c of each requirement over the (R, B) terms (`_scopes`)."""
     if not reqs:
         return jnp.zeros(terms.loss.shape[:1] + (0,))
-    return jnp.stack([constraint_value(_constraint_metric(terms, r, obj), r, q) for r in reqs], axis=-1)
+    return jnp.stack([constraint_value(_constraint_metric(_cols(terms, cols), r, obj), r, qq)
+                      for r, cols, qq in _scopes(reqs, q, scenarios)], axis=-1)
+
+
+def _risk_part(terms, scenarios: int):
+    """The terms of the realizations the risk is over (all but the trailing scenarios)."""
+    return _cols(terms, slice(0, -scenarios)) if scenarios else terms
 
 
 def _split(tree, R, B):
@@ -343,23 +363,26 @@ def _gains_of(z, *, transforms):
 
 
 @functools.partial(jax.jit, static_argnames=("transforms", "objective", "opt", "clip_norm", "risk", "reqs", "q", "rho",
-                                              "fields", "shape"))
+                                              "fields", "shape", "scenarios"))
 def _update(z, opt_state, lam, scale, on, terms, jac, *, transforms, objective, opt, clip_norm, risk, reqs, q, rho, fields,
-            shape):
+            shape, scenarios=0):
     """From the elements' terms and jacobian rows, the first R x B of them restart-major (shape = (R, B)):
-    (z', opt_state', risk (R,), constraints (R, m), |grad_z| (R,), diverged (R,)). One program whatever
-    the number of devices (parallel.py)."""
+    (z', opt_state', risk (R,), constraints (R, m), |grad_z| (R,), diverged (R,)). The risk is over
+    all but the last `scenarios` realizations (`_scopes`). One program whatever the number of devices
+    (parallel.py)."""
     terms, jac = _split(terms, *shape), _split(jac, *shape)
     tr = dict(transforms)
-    f = risk_value(terms.loss, risk)
-    c = _constraints(terms, reqs, objective, q)
+    main = _risk_part(terms, scenarios)
+    f = risk_value(main.loss, risk)
+    c = _constraints(terms, reqs, objective, q, scenarios)
+    on_cols = lambda w, cols: jnp.zeros(terms.loss.shape, w.dtype).at[:, cols].set(w)  # (R, B) weights
     # d/d gains of  risk + sum_j psi(c_j): fixed weights on the per-realization rows (risk.py)
-    coef = [(risk_weights(terms.loss, risk), 0)]
-    for j, r in enumerate(reqs):
-        g = _constraint_metric(terms, r, objective)
+    coef = [(on_cols(risk_weights(main.loss, risk), slice(0, -scenarios) if scenarios else slice(None)), 0)]
+    for j, (r, cols, qq) in enumerate(_scopes(reqs, q, scenarios)):
+        g = _constraint_metric(_cols(terms, cols), r, objective)
         a = on * jnp.maximum(0.0, lam[:, j] + rho * c[:, j])  # d psi / d c (on: 0 before requirements_from)
-        coef.append((a[:, None] * quantile_weights(g, q) / constraint_quantile(g, q)[:, None],  # d c / d g_i
-                     1 + fields.index(r.field)))
+        coef.append((on_cols(a[:, None] * quantile_weights(g, qq) / constraint_quantile(g, qq)[:, None], cols),
+                     1 + fields.index(r.field)))  # d c / d g_i
     g_gains = jax.tree.map(lambda J: sum(jnp.sum(wt * J[..., row], axis=1) for wt, row in coef), jac)
     mask = _free_mask(jax.tree.map(lambda a: a[0], z), transforms)
 
@@ -377,14 +400,17 @@ def _update(z, opt_state, lam, scale, on, terms, jac, *, transforms, objective, 
         return z_new, st_r, norm
 
     z_new, opt_state, norm = jax.vmap(update)(z, g_gains, opt_state, scale)
-    return z_new, opt_state, f, c, norm, jnp.sum(terms.diverged, axis=1)
+    return z_new, opt_state, f, c, norm, jnp.sum(main.diverged, axis=1)
 
 
-@functools.partial(jax.jit, static_argnames=("objective", "risk", "reqs", "q", "shape"))
-def _val_reduce(terms, *, objective, risk, reqs, q, shape):
-    """(risk (R,), constraints (R, m), diverged (R,)) of the validation elements' terms (shape = (R, B))."""
+@functools.partial(jax.jit, static_argnames=("objective", "risk", "reqs", "q", "shape", "scenarios"))
+def _val_reduce(terms, *, objective, risk, reqs, q, shape, scenarios=0):
+    """(risk (R,), constraints (R, m), diverged (R,)) of the validation elements' terms (shape = (R, B));
+    risk and diverged over all but the last `scenarios` realizations."""
     terms = _split(terms, *shape)
-    return risk_value(terms.loss, risk), _constraints(terms, reqs, objective, q), jnp.sum(terms.diverged, axis=1)
+    main = _risk_part(terms, scenarios)
+    return (risk_value(main.loss, risk), _constraints(terms, reqs, objective, q, scenarios),
+            jnp.sum(main.diverged, axis=1))
 
 
 class _Layout(NamedTuple):
@@ -461,7 +487,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
              devices="auto", chunk: int = parallel.DEFAULT_CHUNK, smooth_quantizer: bool = True,
              time_budget: float | None = None, requirements_from: int = 0, risk_from: int = 0,
              prune_at: int = 0, explore: int = 0, explore_sigma: float = 0.3, stress: Realizations | None = None,
-             log=None) -> TuneResult:
+             scenarios: Realizations | None = None, log=None) -> TuneResult:
     """Tune `gains0` (a NamedTuple of scalar gains) by gradient descent on `objective`.
 
     Args:
@@ -507,7 +533,15 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         run on them; if |u| exceeds a corner's u_max or the run diverges, validated iterates further
         down the selection order are run too (`_stress_pick`: the next STRESS_BATCH, then a gallop
         over the rest) and the best-ranked one found that fails no corner is selected instead (none:
-        the best is kept). `TuneResult.stress_skipped` counts the distinct iterates of lower risk passed over.
+        the best is kept). `TuneResult.stress_skipped` counts the distinct iterates of lower risk passed over;
+        `TuneResult.stress_failed` lists the corners the selected gains fail.
+      scenarios: constraint realizations (e.g. the stress corners the gains failed) or None. They join
+        the training and the validation batch but not the risk: one more requirement, the last,
+        says that on every one of them |u| stays within the lowest of their u_max and the run does
+        not diverge (max_voltage at quantile 1 over them alone, by the same augmented Lagrangian as
+        `requirements`), so the selection prefers gains that keep them (feasible first). A
+        scenario that diverges inside the tuning horizon gives no gradient (as any diverged
+        realization), only the selection's order: docs/tuning.md, "The repair pass".
       callback(k, record): called after iteration k with that iteration's record (dict).
     Returns a `TuneResult`; `history` holds every iteration, including those before a resume.
     """
@@ -560,6 +594,11 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         spec = DEFAULT_SPEC if spec is None else spec
     train = realization_set(spec, plant, seed, n_train, TRAIN, sampling) if train is None else train
     val = realization_set(spec, plant, seed, n_val, VALIDATION, sampling) if val is None else val
+    explore_set = Realizations(smooth_quantiser(train.plants), train.keys) if smooth_quantizer else train
+    n_scen = 0 if scenarios is None else int(np.shape(scenarios.keys)[0])
+    if n_scen:  # the scenarios' requirement comes last (`_scopes`)
+        reqs = reqs + (Requirement("max_voltage", float(np.min(np.asarray(scenarios.plants.u_max)))),)
+        train, val = concat(train, scenarios), concat(val, scenarios)
     delay = max(max_delay(train), max_delay(val), max_delay(stress) if stress is not None else 0)
     widen = lambda c: c if c.max_delay >= delay else dataclasses.replace(c, max_delay=delay)
     stages = tuple((widen(c), k) for c, k in stages)
@@ -576,9 +615,11 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                 for c, _ in stages]
     val_map = _terms_map(val_config, objective, mesh, chunk)
     updates = {r: functools.partial(_update, transforms=static_tr, objective=objective, opt=opt, clip_norm=float(clip_norm),
-                                    risk=r, reqs=reqs, q=float(quantile), rho=float(rho), fields=metric_fields)
+                                    risk=r, reqs=reqs, q=float(quantile), rho=float(rho), fields=metric_fields,
+                                    scenarios=n_scen)
                for r in {parse_risk("mean"), risk}}
-    val_reduce = functools.partial(_val_reduce, objective=objective, risk=risk, reqs=reqs, q=float(quantile))
+    val_reduce = functools.partial(_val_reduce, objective=objective, risk=risk, reqs=reqs, q=float(quantile),
+                                   scenarios=n_scen)
 
     def train_step(k, rows, z, opt_state, lam, scale, on):
         """One step of the running restarts `rows`: (z', opt_state') of all R (the others unchanged)
@@ -606,7 +647,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     z0 = to_unconstrained(start, transforms)
     explored = None
     if explore and not resuming:
-        z0, explored = _explore(z0, transforms, static_tr, grad_train, stages[0][0], objective,
+        z0, explored = _explore(z0, transforms, static_tr, explore_set, stages[0][0], objective,
                                 risk if risk_from == 0 else parse_risk("mean"), mesh, chunk, explore, explore_sigma,
                                 seed, log)
     # the loop's bookkeeping (restart selection, step rejection) is on the host in numpy: no small
@@ -749,8 +790,10 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         state["stopped"] = "iterations"
     save()
     gains_type = type(gains0)
-    skipped, unchecked = 0, state["best_val"]
+    skipped, unchecked, failed = 0, state["best_val"], ()
     if stress is not None and state["validated"]:
+        bad_of = {}  # (k, r) -> (G,) corners failed
+
         def stress_failures(cands):  # (n,) corners failed by each candidate's gains
             G, n_c = int(np.shape(stress.keys)[0]), len(cands)
             cands = cands + cands[-1:] * (STRESS_BATCH - n_c if n_c > 1 else 0)  # one program per batch size
@@ -759,9 +802,12 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
             t = val_map(lay.gains(g), lay.plants, lay.keys)
             E = len(cands) * G
             bad = np.asarray(t.diverged)[:E] | ~(np.asarray(t.max_abs_u)[:E] <= np.asarray(lay.plants.u_max)[:E])
-            return bad.reshape(len(cands), G).sum(axis=1)[:n_c]
+            bad = bad.reshape(len(cands), G)[:n_c]
+            bad_of.update({(c[2], c[3]): b for c, b in zip(cands, bad)})
+            return bad.sum(axis=1)
         pick, skipped = _stress_pick(state["validated"], lambda c: tuple(hist["gains"][n][c[2]][c[3]] for n in fields),
                                      stress_failures)
+        failed = tuple(np.flatnonzero(bad_of[(pick[2], pick[3])]).tolist())
         if skipped:
             k_p, r_p = pick[2], pick[3]
             state.update(best_key=pick[:2], best_val=pick[4], best_iter=k_p, best_restart=r_p, best_c=pick[5:],
@@ -774,7 +820,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                       final_gains=final, history=_history_arrays(hist, r, m), stopped=state["stopped"], free=free,
                       best_restart=r, feasible=all(c <= 0 for c in best_c), val_constraints=best_c,
                       multipliers=tuple(np.asarray(state["lam"]).reshape(R, m)[r].tolist()), explored=explored,
-                      stress_skipped=skipped, val_loss_unchecked=unchecked)
+                      stress_skipped=skipped, val_loss_unchecked=unchecked, stress_failed=failed)
 
 
 def _stress_pick(validated: list, gains_of: Callable, failures: Callable):

@@ -33,7 +33,7 @@ DEFAULTS = dict(
     risk="mean", require=(), require_quantile=0.99, restarts=4, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
     penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="lbfgs", prune_at=10, explore=40,
-    startup_weight="auto", stress=0.01,
+    startup_weight="auto", stress=0.01, repair=40,
 )
 OPTIMIZERS = ("adam", "lbfgs")
 EXIT_INFEASIBLE = 3
@@ -182,7 +182,8 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         final_horizon [s] and final_iterations (a second stage at that horizon), settle [s],
         chatter_weight, lr, patience, risk ('mean' | 'cvar:ALPHA' | 'worst'), require ('NAME<=BOUND',
         ...), require_quantile, restarts, spread, devices ('auto' | N), seed, test_seed (default: seed),
-        budget [s] (wall time of the tuning loop), block (rollout checkpoint block [periods]; a horizon of at most 10 blocks is not checkpointed),
+        budget [s] (wall time of the tuning loop; a repair pass, below, takes what is left of it and at
+        least a quarter of it more), block (rollout checkpoint block [periods]; a horizon of at most 10 blocks is not checkpointed),
         grad_quantizer ('noise': the quantiser's additive-noise model in gradient passes; 'round': the
         true quantiser with a straight-through derivative, as before issue 12), validate_every (iterations
         between validations on the full run; patience counts validations), penalty (rho of the
@@ -196,7 +197,10 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         share of the evaluation run, so the validation loss tracks its whole-run RMS; 0: not seen),
         stress (tail quantile q of the stress corners, every field of the spec at its q or 1 - q quantile,
         `uncertainty.stress_design`: the selection takes a validated iterate that fails none of them, the
-        best it finds, `autotune(stress=)`, and the report gives the starting and tuned gains on them; 0: none).
+        best it finds, `autotune(stress=)`, and the report gives the starting and tuned gains on them; 0: none),
+        repair (iterations of a second pass when no validated iterate keeps every corner: from the
+        selection, with the corners it fails as constraint realizations, `autotune(scenarios=)`; its
+        gains are taken if they fail fewer corners; 0: no second pass).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
@@ -240,6 +244,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         stages.append((dataclasses.replace(cfg, duration=o["final_horizon"] or cfg.duration), o["final_iterations"]))
     for c, _ in stages:
         obj.window_start(c)
+    corners = stress_set(spec, plant, o["seed"], o["stress"]) if o["stress"] else None
     n_dev = parallel.n_devices(o["devices"])
     if o["devices"] == "auto" and n_dev < parallel.cpu_cores() and jax.devices()[0].platform == "cpu":
         say(f"note: {n_dev} CPU device(s) for {parallel.cpu_cores()} cores: JAX had started before tune() could ask "
@@ -261,20 +266,45 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     t0 = time.perf_counter()
     from jaxslider.baseline import PID_SPECS
     from jaxslider.gains import GAIN_SPECS
-    res = autotune(gains0, plant, stages[0][0], specs=PID_SPECS if cfg.law == "pid" else GAIN_SPECS, objective=obj, train=train, val=val, seed=o["seed"], stages=stages,
-                   val_config=cfg, learning_rate=o["lr"], optimizer=_optimizer(o), clip_norm=0.0 if o["optimizer"] == "lbfgs"
-                   else 1.0, freeze=freeze, bounds=bnds, patience=o["patience"],
-                   checkpoint_dir=checkpoint_dir, resume=resume, rollout_checkpoint=o["block"], progress=progress,
-                   risk=risk, requirements=reqs, quantile=o["require_quantile"], restarts=o["restarts"],
-                   spread=o["spread"], devices=n_dev, time_budget=o["budget"],
-                   smooth_quantizer=o["grad_quantizer"] == "noise", validate_every=o["validate_every"],
-                   rho=o["penalty"], requirements_from=int(o["require_start"] * o["iterations"]) if reqs else 0,
+    common = dict(specs=PID_SPECS if cfg.law == "pid" else GAIN_SPECS, objective=obj, train=train, val=val,
+                  seed=o["seed"], val_config=cfg, learning_rate=o["lr"], optimizer=_optimizer(o),
+                  clip_norm=0.0 if o["optimizer"] == "lbfgs" else 1.0, freeze=freeze, bounds=bnds, patience=o["patience"],
+                  rollout_checkpoint=o["block"], progress=progress, risk=risk, requirements=reqs,
+                  quantile=o["require_quantile"], devices=n_dev, smooth_quantizer=o["grad_quantizer"] == "noise",
+                  validate_every=o["validate_every"], rho=o["penalty"], stress=corners, log=say)
+    res = autotune(gains0, plant, stages[0][0], stages=stages, checkpoint_dir=checkpoint_dir, resume=resume,
+                   restarts=o["restarts"], spread=o["spread"], time_budget=o["budget"],
+                   requirements_from=int(o["require_start"] * o["iterations"]) if reqs else 0,
                    risk_from=int(o["risk_start"] * o["iterations"]), prune_at=o["prune_at"], explore=o["explore"],
-                   stress=stress_set(spec, plant, o["seed"], o["stress"]) if o["stress"] else None, log=say)
-    t_tune = time.perf_counter() - t0
+                   **common)
     h = res.history
-    say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {t_tune:.0f} s; best validation risk "
-        f"{res.best_val_loss:.4g} at iteration {res.best_iteration} (restart {res.best_restart})")
+    say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {time.perf_counter() - t0:.0f} s; best "
+        f"validation risk {res.best_val_loss:.4g} at iteration {res.best_iteration} (restart {res.best_restart})")
+    repair = None
+    if res.stress_failed and o["repair"]:  # no validated iterate keeps every corner: the failing ones as constraints
+        from .realizations import Realizations
+        failing = Realizations(*jax.tree.map(lambda a: np.asarray(a)[list(res.stress_failed)], corners))
+        # under a budget the repair takes what is left of it, and at least a quarter of it
+        left = None if o["budget"] is None else max(o["budget"] - (time.perf_counter() - t0), 0.25 * o["budget"])
+        say(f"repair: the selection fails {len(res.stress_failed)} stress corner(s) and no validated iterate keeps "
+            f"them all; {o['repair']} iterations from it with those corners as constraints")
+        fixed = autotune(res.gains, plant, stages[-1][0], stages=((stages[-1][0], o["repair"]),), time_budget=left,
+                         scenarios=failing, **common)
+        kept = len(fixed.stress_failed) < len(res.stress_failed)
+        repair = dict(iterations=int(len(fixed.history.iteration)), stopped=fixed.stopped, scenarios=list(res.stress_failed),
+                      failed_after=list(fixed.stress_failed), best_iteration=fixed.best_iteration, kept=kept,
+                      validation_risk=fixed.best_val_loss, validation_risk_before=res.best_val_loss,
+                      scenario_c=fixed.val_constraints[-1])
+        say(f"repair: {repair['iterations']} iterations ({fixed.stopped}); its selection fails {len(fixed.stress_failed)} "
+            f"corner(s), validation risk {fixed.best_val_loss:.4g} against {res.best_val_loss:.4g}: "
+            + ("kept" if kept else "not kept (it fails as many)"))
+        if kept:  # the selection is the repair's; the history stays the first pass's (the report's "repair")
+            m = len(reqs)
+            res = res._replace(gains=fixed.gains, best_val_loss=fixed.best_val_loss, stress_skipped=fixed.stress_skipped,
+                               val_loss_unchecked=fixed.val_loss_unchecked, stress_failed=fixed.stress_failed,
+                               val_constraints=fixed.val_constraints[:m], multipliers=fixed.multipliers[:m],
+                               feasible=all(c <= 0 for c in fixed.val_constraints[:m]))
+    t_tune = time.perf_counter() - t0
 
     t1 = time.perf_counter()
     held = _held_out(gains0, res.gains, plant, cfg, spec, sampling, test_seed, n_test, n_dev, obj, reqs,
@@ -306,7 +336,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                                                                          if k != "trace"},
                               validation_diverged=int(h.val_diverged[res.best_iteration]) if res.best_iteration >= 0
                               else n_val),
-                  held_out=held, stress=stress, requirements=requirements, evaluation_seconds=t_eval,
+                  held_out=held, stress=stress, repair=repair, requirements=requirements, evaluation_seconds=t_eval,
                   gains={"before": _floats(gains0), "after": _floats(res.gains)})
     note = (f"jaxslider tune ({where}): risk {risk}, {len(h.iteration)} iterations ({res.stopped}), best on validation at "
             f"{res.best_iteration}; {n_train} training / {n_val} validation realizations, horizon {o['horizon']:g} s; "
@@ -480,10 +510,15 @@ def stress_lines(report: dict) -> list[str]:
     skipped = (f" (the selection went {s['skipped']} iterate(s) down its validation order, the better ones it "
                f"checked failing some: validation risk {s['validation_risk']:.4g} against the best's "
                f"{s['validation_risk_unchecked']:.4g})" if s.get("skipped") else "")
+    rp = report.get("repair")
+    repair = [f"repair pass: the first selection failed {len(rp['scenarios'])} corner(s) and no validated iterate kept "
+              f"them all; {rp['iterations']} iterations with those corners as constraints gave gains that fail "
+              f"{len(rp['failed_after'])} (validation risk {rp['validation_risk']:.4g} against {rp['validation_risk_before']:.4g}): "
+              + ("selected" if rp["kept"] else "not selected")] if rp else []
     if not a["failed"]:
         return [f"{head}: the tuned gains keep all within u_max{skipped}, worst tracking RMS {a['worst_rms']:.3e} m; "
-                f"{before}"]
-    return [f"{head}; {before}",
+                f"{before}"] + repair
+    return [f"{head}; {before}"] + repair + [
             f"warning: the tuned gains {fails(a)}: check that the stage cannot reach them "
             f"(narrow the spec) or choose another structure (jaxslider study)"]
 
@@ -535,7 +570,7 @@ def check_options(o: dict) -> None:
             raise ValueError(f"--{name.replace('_', '-')} = {v!r} must be an integer >= {low}")
     for name, low in (("realizations", 1), ("test_realizations", 0), ("iterations", 1), ("patience", 0),
                       ("final_iterations", 0), ("restarts", 1), ("block", 0), ("validate_every", 1),
-                      ("prune_at", 0), ("explore", 0)):
+                      ("prune_at", 0), ("explore", 0), ("repair", 0)):
         integer(name, low)
     if o["val_realizations"] is not None:
         integer("val_realizations", 1)

@@ -61,6 +61,9 @@ def register(sub):
     p.add_argument("--stress", type=float, default=d["stress"], metavar="Q",
                    help="stress corners, every field of the spec at its Q or 1 - Q quantile: the best validated gains "
                         "that fail none are selected, and reported on them (default %(default)s; 0: none)")
+    p.add_argument("--repair", type=int, default=d["repair"], metavar="K",
+                   help="when no validated iterate keeps every stress corner: K more iterations from the selection with "
+                        "the corners it fails as constraints (default %(default)s; 0: none)")
     p.add_argument("--devices", default=d["devices"], metavar="N",
                    help="devices to shard realizations over; results do not depend on it (default %(default)s: "
                         "one CPU device per core)")
@@ -136,7 +139,7 @@ def run(args) -> int:
                    grad_quantizer=args.grad_quantizer, validate_every=args.validate_every, penalty=args.penalty,
                    require_start=args.require_start, risk_start=args.risk_start,
                    prune_at=args.prune_at, explore=args.explore, startup_weight=args.startup_weight,
-                   stress=args.stress)
+                   stress=args.stress, repair=args.repair)
     from tuning.job import check_freeze, check_options
     check_freeze(freeze)
     from tuning.risk import parse_requirement, parse_risk
