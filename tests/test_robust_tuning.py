@@ -199,8 +199,8 @@ def test_a_violated_requirement_is_met_after_tuning(tiny):
 
 
 def test_the_scenarios_requirement_is_the_worst_voltage_over_them_alone():
-    """autotune(scenarios=): the user's requirements over the plants only, the scenarios' one (the last)
-    the largest |u| over the scenarios only; a diverged scenario violates it by 1 + diverged_loss."""
+    """autotune(scenarios=): the user's requirements over the plants only, each scenario's (the last
+    ones) its own |u|; a diverged scenario violates its requirement by 1 + diverged_loss."""
     from tuning.autotune import _constraints
     from tuning.objective import Terms
     rng = np.random.default_rng(0)
@@ -209,10 +209,12 @@ def test_the_scenarios_requirement_is_the_worst_voltage_over_them_alone():
     diverged[1, 4] = True
     t = Terms(**{k: jnp.asarray(v) for k, v in vals.items()}, diverged=jnp.asarray(diverged))
     obj = Objective()
-    c = np.asarray(_constraints(t, (Requirement("chatter", 1.2), Requirement("max_voltage", 1.5)), obj, 0.5, 2))
+    reqs = (Requirement("chatter", 1.2), Requirement("max_voltage", 1.5), Requirement("max_voltage", 0.7))
+    c = np.asarray(_constraints(t, reqs, obj, 0.5, 2))
     np.testing.assert_allclose(c[:, 0], np.log(np.quantile(vals["chatter"][:, :3], 0.5, axis=1) / 1.2), rtol=1e-12)
-    assert c[0, 1] == pytest.approx(np.log(vals["max_abs_u"][0, 3:].max() / 1.5), rel=1e-12)
-    assert c[1, 1] == pytest.approx(np.log(1 + obj.diverged_loss), rel=1e-12)
+    np.testing.assert_allclose(c[:, 1], np.log(vals["max_abs_u"][:, 3] / 1.5), rtol=1e-12)
+    assert c[0, 2] == pytest.approx(np.log(vals["max_abs_u"][0, 4] / 0.7), rel=1e-12)
+    assert c[1, 2] == pytest.approx(np.log(1 + obj.diverged_loss), rel=1e-12)
 
 
 def _scenario(tiny, u_max_of):

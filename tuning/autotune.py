@@ -306,10 +306,13 @@ def _constraint_metric(terms, req: Requirement, obj: Objective):
 
 def _scopes(reqs, q: float, scenarios: int):
     """(requirement, columns, quantile) of each requirement over the (R, B) terms: the user's on the
-    first B - scenarios realizations at quantile q; with scenarios > 0 the last requirement is the
-    scenarios' own (`autotune(scenarios=)`), on the last `scenarios` realizations at quantile 1."""
+    first B - scenarios realizations at quantile q; with scenarios > 0 the last `scenarios`
+    requirements are the scenarios' own (`autotune(scenarios=)`), each on its one realization of the
+    last `scenarios` (one multiplier each: a maximum over them would sit on a diverged one, which has
+    no gradient, and so stop the others' too)."""
     main = slice(0, -scenarios) if scenarios else slice(None)
-    return [(r, slice(-scenarios, None), 1.0) if scenarios and j == len(reqs) - 1 else (r, main, q)
+    first = len(reqs) - scenarios
+    return [(r, main, q) if j < first else (r, slice(j - first - scenarios, (j - first - scenarios + 1) or None), 1.0)
             for j, r in enumerate(reqs)]
 
 
@@ -536,12 +539,12 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         the best is kept). `TuneResult.stress_skipped` counts the distinct iterates of lower risk passed over;
         `TuneResult.stress_failed` lists the corners the selected gains fail.
       scenarios: constraint realizations (e.g. the stress corners the gains failed) or None. They join
-        the training and the validation batch but not the risk: one more requirement, the last,
-        says that on every one of them |u| stays within the lowest of their u_max and the run does
-        not diverge (max_voltage at quantile 1 over them alone, by the same augmented Lagrangian as
-        `requirements`), so the selection prefers gains that keep them (feasible first). A
-        scenario that diverges inside the tuning horizon gives no gradient (as any diverged
-        realization), only the selection's order: docs/tuning.md, "The repair pass".
+        the training and the validation batch but not the risk: one more requirement for each, after
+        `requirements`, says that on it |u| stays within its u_max and the run does not diverge
+        (max_voltage on that realization alone, by the same augmented Lagrangian), so the selection
+        prefers gains that keep them all (feasible first). A scenario that diverges inside the
+        tuning horizon gives no gradient (as any diverged realization), only the selection's order:
+        docs/tuning.md, "The repair pass".
       callback(k, record): called after iteration k with that iteration's record (dict).
     Returns a `TuneResult`; `history` holds every iteration, including those before a resume.
     """
@@ -596,8 +599,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     val = realization_set(spec, plant, seed, n_val, VALIDATION, sampling) if val is None else val
     explore_set = Realizations(smooth_quantiser(train.plants), train.keys) if smooth_quantizer else train
     n_scen = 0 if scenarios is None else int(np.shape(scenarios.keys)[0])
-    if n_scen:  # the scenarios' requirement comes last (`_scopes`)
-        reqs = reqs + (Requirement("max_voltage", float(np.min(np.asarray(scenarios.plants.u_max)))),)
+    if n_scen:  # the scenarios' requirements come last, one each (`_scopes`)
+        reqs = reqs + tuple(Requirement("max_voltage", float(u)) for u in np.asarray(scenarios.plants.u_max))
         train, val = concat(train, scenarios), concat(val, scenarios)
     delay = max(max_delay(train), max_delay(val), max_delay(stress) if stress is not None else 0)
     widen = lambda c: c if c.max_delay >= delay else dataclasses.replace(c, max_delay=delay)

@@ -294,7 +294,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         repair = dict(iterations=int(len(fixed.history.iteration)), stopped=fixed.stopped, scenarios=list(res.stress_failed),
                       failed_after=list(fixed.stress_failed), best_iteration=fixed.best_iteration, kept=kept,
                       validation_risk=fixed.best_val_loss, validation_risk_before=res.best_val_loss,
-                      scenario_c=fixed.val_constraints[-1])
+                      scenario_c=max(fixed.val_constraints[len(reqs):]))
         say(f"repair: {repair['iterations']} iterations ({fixed.stopped}); its selection fails {len(fixed.stress_failed)} "
             f"corner(s), validation risk {fixed.best_val_loss:.4g} against {res.best_val_loss:.4g}: "
             + ("kept" if kept else "not kept (it fails as many)"))
