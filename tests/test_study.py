@@ -13,7 +13,7 @@ from jaxslider.study import STRUCTURES, parse_structures, study
 from test_bad_input import refused
 
 SMALL = dict(budget=None, iterations=2, horizon=0.02, settle=0.005, duration=0.04, realizations=2, restarts=1,
-             test_realizations=4, progress=False, log=None)
+             test_realizations=4, progress=False, log=None, repair=0)  # repair: tests/test_stress.py
 
 
 @pytest.fixture(scope="module")

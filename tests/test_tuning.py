@@ -372,7 +372,7 @@ def test_tune_command_writes_gains_plot_and_resumes(tmp_path, capsys):
     from jaxslider.gainsfile import read_gains_file
     out, plot = tmp_path / "g.json", tmp_path / "h.png"
     common = ["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "1",
-              "--test-realizations", "1", "--no-progress", "--out", str(out)]
+              "--test-realizations", "1", "--no-progress", "--out", str(out), "--repair", "0"]  # repair: test_stress.py
     rc = main([*common, "--iterations", "2", "--plot", str(plot)])
     text = capsys.readouterr().out
     assert rc == 0
@@ -391,7 +391,7 @@ def test_tune_from_gains_that_diverge_everywhere_says_so_and_writes_nothing(tmp_
     out = tmp_path / "g.json"
     rc = main(["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "2",
                "--test-realizations", "0", "--iterations", "2", "--explore", "0", "--no-progress", "--set", "p3=1e-12",
-               "--checkpoint-dir", "", "--out", str(out)])
+               "--checkpoint-dir", "", "--out", str(out), "--repair", "0"])
     err = capsys.readouterr().err
     assert rc == 1 and err.count("\n") == 1 and "diverged" in err and "Traceback" not in err, err
     assert not out.exists()
@@ -402,7 +402,7 @@ def test_an_unmet_requirement_exits_3_and_still_writes_the_best_gains(tmp_path, 
     out, report = tmp_path / "g.json", tmp_path / "r.json"
     rc = main(["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "2",
                "--test-realizations", "2", "--iterations", "2", "--no-progress", "--require", "max_error<=1e-12",
-               "--checkpoint-dir", "", "--out", str(out), "--report", str(report)])
+               "--checkpoint-dir", "", "--out", str(out), "--report", str(report), "--repair", "0"])
     text = capsys.readouterr().out
     assert rc == 3 and "requirement max_error<=1e-12 not met" in text, text
     assert out.exists() and report.exists()
@@ -416,7 +416,7 @@ def test_an_unmet_requirement_exits_3_and_still_writes_the_best_gains(tmp_path, 
 # gamma >= 1 while tuning (issue 14 item 6; docs/model.md, choice 6)
 
 TINY = dict(realizations=1, val_realizations=1, test_realizations=1, iterations=1, horizon=0.01, settle=0.005,
-            duration=0.02, progress=False, log=None)
+            duration=0.02, progress=False, log=None, repair=0)
 
 
 @pytest.mark.parametrize("overrides,fragment", [
