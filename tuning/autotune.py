@@ -36,7 +36,9 @@ new best, at the end of the iterations, or when `time_budget` seconds have passe
 a horizon schedule: ((config_1, iterations_1), (config_2, iterations_2), ...), e.g. 0.5 s then 2 s.
 With `stress` corners (`realizations.stress_set`) the selection is then checked on them: gains that
 exceed u_max or diverge on one give way to the best-ranked validated iterate found that does not
-(`_stress_pick`; docs/tuning.md, "Stress corners").
+(`_stress_pick`; docs/tuning.md, "Stress corners"). `scenarios` are realizations in the batch but not in
+the risk, each with a requirement of its own (|u| within its u_max, no divergence): `tune`'s repair
+pass holds the corners a selection fails that way (docs/tuning.md, "The repair pass").
 Everything is deterministic for a seed (full batch, no sampling during the run) and does not
 depend on the number of devices (bit for bit).
 
