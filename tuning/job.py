@@ -297,7 +297,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                       scenario_c=max(fixed.val_constraints[len(reqs):]))
         say(f"repair: {repair['iterations']} iterations ({fixed.stopped}); its selection fails {len(fixed.stress_failed)} "
             f"corner(s), validation risk {fixed.best_val_loss:.4g} against {res.best_val_loss:.4g}: "
-            + ("kept" if kept else "not kept (it fails as many)"))
+            + ("kept" if kept else "not kept (no fewer)"))
         if kept:  # the selection is the repair's; the history stays the first pass's (the report's "repair")
             m = len(reqs)
             res = res._replace(gains=fixed.gains, best_val_loss=fixed.best_val_loss, stress_skipped=fixed.stress_skipped,
