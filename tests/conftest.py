@@ -6,6 +6,18 @@ device and pads its realizations to a multiple of 2 x chunk, on a machine whose 
 workers already keep busy. Results do not depend on the number of devices; that is tested where it
 is the point, in subprocesses that ask for 2 or 4 (test_robust_tuning.py, test_robustness.py,
 test_bench.py)."""
+import os
+import shutil
+import tempfile
+
+# One persistent compilation cache for the whole run, new for each run: the xdist workers, the notebook
+# kernels and the CLI child processes inherit it, so a program one of them compiled (same HLO, same
+# options) is loaded by the others rather than compiled again (docs/performance.md, "The test suite").
+# Set JAX_COMPILATION_CACHE_DIR to use a cache of your own (then it is kept).
+_CACHE_CREATED = None
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # in the controller (or a single process): workers inherit it
+    _CACHE_CREATED = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxslider-tests-jax-cache-")
+
 import jaxslider  # noqa: F401  first: it puts its loop option in XLA_FLAGS, which XLA reads when JAX starts
 import jax
 
@@ -26,6 +38,11 @@ FILE_SECONDS = {
     "test_ideal_model.py": 18, "test_stage.py": 13, "test_cli_simulate.py": 11, "test_reference.py": 10,
     "test_kernel.py": 9, "test_cli_export.py": 9, "test_explore.py": 20,
 }
+
+
+def pytest_unconfigure(config):
+    if _CACHE_CREATED is not None:
+        shutil.rmtree(_CACHE_CREATED, ignore_errors=True)
 
 
 def pytest_collection_modifyitems(items):

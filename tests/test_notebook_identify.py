@@ -7,5 +7,5 @@ pytest.importorskip("nbclient")
 from test_notebooks import NB_DIR, run_quick  # noqa: E402
 
 
-def test_identify_notebook_runs_in_quick_mode(tmp_path, tmp_path_factory):
-    run_quick(NB_DIR / "identify.ipynb", tmp_path, tmp_path_factory.mktemp("jax-cache"))
+def test_identify_notebook_runs_in_quick_mode(tmp_path):
+    run_quick(NB_DIR / "identify.ipynb", tmp_path)

@@ -2,8 +2,9 @@
 JAXSLIDER_QUICK=1, draws its plots, writes its files into a scratch folder (not the repository),
 and is committed with its outputs stripped.
 
-The kernels share a persistent JAX compilation cache in a temporary folder, so the robustness
-notebook's tuning (the same quick tuning as the autotune notebook's) reuses the compiled gradient.
+The kernels inherit the run's persistent JAX compilation cache (tests/conftest.py). The robustness
+notebook takes the gains file the autotune notebook wrote (JAXSLIDER_GAINS, the notebook's option for a
+gains file of your own) when that ran first in this process: the same quick tuning, not repeated.
 """
 from __future__ import annotations
 
@@ -51,11 +52,6 @@ def test_committed_without_outputs(path):
     assert not missing, f"{path.name}: no cell tagged {sorted(missing)}"
 
 
-@pytest.fixture(scope="session")
-def jax_cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("jax-cache")
-
-
 def _pngs(cell) -> int:
     return sum(1 for o in cell.get("outputs", []) if o.get("output_type") in ("display_data", "execute_result")
                and "image/png" in o.get("data", {}))
@@ -66,19 +62,26 @@ def _pngs(cell) -> int:
 SHARED = [p for p in NOTEBOOKS if p.name != "identify.ipynb"]
 
 
+TUNED = {}  # the autotune notebook's gains file, once it has run in this process
+
+
 @pytest.mark.parametrize("path", SHARED, ids=lambda p: p.name)
-def test_runs_top_to_bottom_in_quick_mode(path, tmp_path, jax_cache):
-    run_quick(path, tmp_path, jax_cache)
+def test_runs_top_to_bottom_in_quick_mode(path, tmp_path):
+    extra = {"JAXSLIDER_GAINS": TUNED["gains"]} if path.name == "robustness.ipynb" and "gains" in TUNED else {}
+    run_quick(path, tmp_path, extra)
+    if path.name == "autotune.ipynb":
+        TUNED["gains"] = str(tmp_path / "work" / "realistic-tuned.gains.json")
 
 
-def run_quick(path, tmp_path, jax_cache):
-    """Execute the notebook with JAXSLIDER_QUICK=1 in a scratch folder; check its plots and files."""
+def run_quick(path, tmp_path, extra_env=None):
+    """Execute the notebook with JAXSLIDER_QUICK=1 (and extra_env) in a scratch folder; check its plots
+    and files."""
     nb = nbformat.read(path, as_version=4)
     work = tmp_path / "work"
     work.mkdir()
     env = dict(os.environ)
     env.pop("MPLBACKEND", None)  # the kernel's inline backend must draw the figures
-    env.update(JAXSLIDER_QUICK="1", JAXSLIDER_WORKDIR=str(work), JAX_COMPILATION_CACHE_DIR=str(jax_cache),
+    env.update(JAXSLIDER_QUICK="1", JAXSLIDER_WORKDIR=str(work), **(extra_env or {}),
                PYTHONPATH=os.pathsep.join([str(ROOT)] + [p for p in [env.get("PYTHONPATH")] if p]))
     before = sorted(p.name for p in NB_DIR.iterdir())
     client = nbclient.NotebookClient(nb, kernel_name="python3", timeout=CELL_TIMEOUT, allow_errors=False,
@@ -96,6 +99,9 @@ def run_quick(path, tmp_path, jax_cache):
         cells = [c for c in nb.cells if tag in c.metadata.get("tags", [])]
         assert cells, f"{path.name}: no cell tagged '{tag}'"
         assert sum(_pngs(c) for c in cells) >= 1, f"{path.name}: the cell tagged '{tag}' drew no PNG"
+    given = (extra_env or {}).get("JAXSLIDER_GAINS")
     for name in WRITES[path.name]:
+        if given and name == "realistic-tuned.gains.json":
+            continue  # the robustness notebook tunes (and writes its gains) only without a gains file
         assert (work / name).is_file(), f"{path.name} did not write {name} into its scratch folder"
     assert sorted(p.name for p in NB_DIR.iterdir()) == before, f"{path.name} wrote into notebooks/"

@@ -18,53 +18,51 @@ SMALL = dict(budget=None, iterations=2, horizon=0.02, settle=0.005, duration=0.0
 
 @pytest.fixture(scope="module")
 def two(tmp_path_factory):
-    res = study("realistic", structures="pid,smc-dob", warm_start=True, **SMALL)
+    # two SMC structures (warm start); the PID's study runs in notebooks/robustness.ipynb (tests/test_notebooks.py)
+    res = study("realistic", structures="smc-dob", warm_start=True, **SMALL)
     d = tmp_path_factory.mktemp("study")
     written = res.save(str(d / "s.json"), plot=str(d / "s.png"), gains_dir=str(d / "g"))
-    assert written == [str(d / p) for p in ("s.json", "s.png", "g/smc-nocomp.json", "g/pid.json", "g/smc-dob.json")]
+    assert written == [str(d / p) for p in ("s.json", "s.png", "g/smc-nocomp.json", "g/smc-dob.json")]
     return res, d
 
 
 def test_report_table_and_files(two):
     res, d = two
     r = json.loads((d / "s.json").read_text())
-    assert r["format"] == "jaxslider.study/1" and list(r["structures"]) == ["smc-nocomp", "pid", "smc-dob"]
+    assert r["format"] == "jaxslider.study/1" and list(r["structures"]) == ["smc-nocomp", "smc-dob"]
     assert r["evaluation"]["format"] == "jaxslider.robustness/1" and r["evaluation"]["count"] == 4
     for name, s in r["structures"].items():
         assert s["tuning"]["iterations"] == 2 and s["tuning"]["stopped"] == "iterations"
         assert s["gains"]["tuned"] != s["gains"]["start"], name  # the tuner moved them
     nocomp = r["structures"]["smc-nocomp"]
     assert "K_star" not in nocomp["free"] and "G1" not in nocomp["free"]  # Delta_hat unused: its gains frozen
-    assert r["structures"]["pid"]["free"] == ["kp", "ki", "kd"]
     # warm start: smc-dob starts from the tuned smc-nocomp loop, with its own observer gains (Table 1's)
     dob, tuned_loop = r["structures"]["smc-dob"]["gains"]["start"], nocomp["gains"]["tuned"]
     assert all(dob[k] == tuned_loop[k] for k in ("p4", "p5", "K1", "K2", "gamma1", "gamma2"))
     assert dob["K1"] != nocomp["gains"]["start"]["K1"] and dob["K_star"] == nocomp["gains"]["start"]["K_star"]
     assert (d / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert json.loads((d / "g/pid.json").read_text()).keys() == {"kp", "ki", "kd", "omega_f"}
-    for name in ("smc-nocomp", "pid", "smc-dob"):
+    for name in ("smc-nocomp", "smc-dob"):
         assert any(line.startswith(name) for line in res.text.splitlines())
 
 
 def test_evaluation_is_robustness_bit_for_bit(two, capsys):
     _, d = two
     rc = cli.main(["robustness", "--preset", "realistic", "--duration", "0.04", "--realizations", "4",
-                   "--gains", str(d / "g/smc-dob.json"), "--pid-gains", str(d / "g/pid.json"),
-                   "--compare", "tuned,pid", "--out", str(d / "r.json"), "--no-progress"])
+                   "--gains", str(d / "g/smc-dob.json"), "--compare", "tuned", "--out", str(d / "r.json"),
+                   "--no-progress"])
     capsys.readouterr()
     assert rc == 0
     rob = json.loads((d / "r.json").read_text())["configurations"]
     ev = json.loads((d / "s.json").read_text())["evaluation"]["configurations"]
     strip = lambda c: {k: v for k, v in c.items() if k not in ("label", "timings")}
-    for mine, theirs in (("smc-dob", "tuned"), ("pid", "pid")):
-        assert strip(ev[mine]) == strip(rob[theirs]), mine
+    assert strip(ev["smc-dob"]) == strip(rob["tuned"])
 
 
 def test_deterministic_for_a_seed_and_independent_of_the_others(two):
     res, _ = two
-    again = study("realistic", structures=["pid"], **SMALL)
-    assert again.report["structures"]["pid"]["gains"] == res.report["structures"]["pid"]["gains"]
-    a, b = again.report["evaluation"]["configurations"]["pid"], res.report["evaluation"]["configurations"]["pid"]
+    again = study("realistic", structures=["smc-nocomp"], **SMALL)  # alone, not the first of two
+    assert again.report["structures"]["smc-nocomp"]["gains"] == res.report["structures"]["smc-nocomp"]["gains"]
+    a, b = (x.report["evaluation"]["configurations"]["smc-nocomp"] for x in (again, res))
     assert a["tracking_rms"] == b["tracking_rms"] and a["max_abs_voltage"] == b["max_abs_voltage"]
 
 
@@ -81,6 +79,9 @@ def test_structure_names_are_checked():
     for name, s in STRUCTURES.items():
         g0, c0 = s.make(g, c)
         assert c0.law == ("pid" if name == "pid" else "smc")
+    from tuning.job import default_frozen
+    g0, c0 = STRUCTURES["pid"].make(g, c)
+    assert [n for n in g0._fields if n not in default_frozen(c0)] == ["kp", "ki", "kd"]  # the PID tunes these
 
 
 @pytest.mark.parametrize("argv, frag", [

@@ -16,6 +16,7 @@ Frozen gains get a zero gradient from the tuner and take no step: their s and y 
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -35,8 +36,11 @@ class LBFGSState(NamedTuple):
     valid: jax.Array  # (memory,) bool
 
 
+@functools.lru_cache(maxsize=None)
 def lbfgs(memory: int = 10, first_step: float = 0.1, max_step: float = 1.0) -> optax.GradientTransformation:
-    """L-BFGS direction with curvature-checked memory; first_step, max_step in z units (module docstring)."""
+    """L-BFGS direction with curvature-checked memory; first_step, max_step in z units (module docstring).
+    One object per setting (the tuner's compiled steps take it as a static argument: a new object each
+    call would compile them again in every run of a process)."""
 
     def init(params):
         z, _ = ravel_pytree(params)
