@@ -60,7 +60,7 @@ def test_evaluation_is_robustness_bit_for_bit(two, capsys):
 
 def test_deterministic_for_a_seed_and_independent_of_the_others(two):
     res, _ = two
-    again = study("realistic", structures=["smc-nocomp"], **SMALL)  # alone, not the first of two
+    again = study("realistic", structures=["smc-nocomp"], **SMALL)  # alone: no structure after it
     assert again.report["structures"]["smc-nocomp"]["gains"] == res.report["structures"]["smc-nocomp"]["gains"]
     a, b = (x.report["evaluation"]["configurations"]["smc-nocomp"] for x in (again, res))
     assert a["tracking_rms"] == b["tracking_rms"] and a["max_abs_voltage"] == b["max_abs_voltage"]
