@@ -17,6 +17,9 @@ import tempfile
 _CACHE_CREATED = None
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # in the controller (or a single process): workers inherit it
     _CACHE_CREATED = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxslider-tests-jax-cache-")
+    # every program, not only those compiling in over 1 s (JAX's default): a tuning has ~35 of them below
+    # that, ~3 s in all; a process that finds them all cached tunes in 21 s instead of 24 s (a quick tune)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 import jaxslider  # noqa: F401  first: it puts its loop option in XLA_FLAGS, which XLA reads when JAX starts
 import jax
@@ -25,18 +28,20 @@ jax.devices()  # start JAX now: later requests for more CPU devices have no effe
 
 
 # Seconds each file took on this 2-core machine (`pytest --durations=0`, sum of its tests' setup,
-# call and teardown, at b605a29; approximate, compile-bound). The parallel workers take whole files
-# (--dist loadfile) in the collection order (--no-loadscope-reorder), and this puts the heaviest
-# first (longest processing time first): otherwise xdist orders files by their number of tests, which
-# left the 3-test notebook file (120 s) and the 1-test identify notebook (60 s) to run last, on one
-# worker, while the other had nothing left. A file not listed counts 0 and keeps its place after these.
+# call and teardown, on the AMD machine of 2026-12-21; approximate, compile-bound). The parallel workers
+# take whole files (--dist loadfile) in the collection order (--no-loadscope-reorder), and this puts the
+# heaviest first (longest processing time first): otherwise xdist orders files by their number of tests,
+# which left the notebook files to run last, on one worker, while the other had nothing left. A file not
+# listed counts 0 and keeps its place after these. test_notebooks.py comes after test_tuning.py: the
+# autotune notebook's quick tunings are test_tuning.py's CLI runs (CLI_TUNE), whose programs it then finds
+# in the shared cache (58 s in the suite against 150 s compiling its own).
 FILE_SECONDS = {
-    "test_tuning.py": 167, "test_robust_tuning.py": 144, "test_notebooks.py": 122, "test_study.py": 79,
-    "test_realtime.py": 69, "test_notebook_identify.py": 58, "test_robustness.py": 55, "test_loop.py": 38,
-    "test_fuzz.py": 36, "test_observers.py": 35, "test_identify.py": 34,
-    "test_export_c.py": 29, "test_excite.py": 28, "test_lbfgs.py": 28, "test_plant.py": 21,
-    "test_ideal_model.py": 18, "test_stage.py": 13, "test_cli_simulate.py": 11, "test_reference.py": 10,
-    "test_kernel.py": 9, "test_cli_export.py": 9, "test_explore.py": 20,
+    "test_robust_tuning.py": 233, "test_tuning.py": 203, "test_realtime.py": 81, "test_study.py": 72,
+    "test_robustness.py": 63, "test_notebooks.py": 59, "test_fuzz.py": 49, "test_loop.py": 39, "test_identify.py": 35,
+    "test_export_c.py": 27, "test_observers.py": 20, "test_excite.py": 19, "test_ideal_model.py": 16,
+    "test_plant.py": 16, "test_stress.py": 16, "test_lbfgs.py": 16, "test_cli_export.py": 14,
+    "test_cli_simulate.py": 13, "test_explore.py": 10, "test_stage.py": 9, "test_kernel.py": 9,
+    "test_reference.py": 8, "test_baseline.py": 8, "test_bad_input.py": 7,
 }
 
 

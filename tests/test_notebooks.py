@@ -2,12 +2,21 @@
 JAXSLIDER_QUICK=1, draws its plots, writes its files into a scratch folder (not the repository),
 and is committed with its outputs stripped.
 
+The default suite executes notebooks/autotune.ipynb; the robustness and identify notebooks are
+executed under `-m slow` (about 70 s each under the suite's load, whose parts test_robustness.py,
+test_study.py, test_identify.py and test_stage.py test on their own). In the default suite every
+notebook's imports resolve and its calls of jaxslider / tuning functions name only keywords those
+functions take (`test_imports_and_keywords_match_the_api`): the API drifting under a notebook fails there.
+
 The kernels inherit the run's persistent JAX compilation cache (tests/conftest.py). The robustness
 notebook takes the gains file the autotune notebook wrote (JAXSLIDER_GAINS, the notebook's option for a
 gains file of your own) when that ran first in this process: the same quick tuning, not repeated.
 """
 from __future__ import annotations
 
+import ast
+import importlib
+import inspect
 import os
 import time
 from pathlib import Path
@@ -52,6 +61,71 @@ def test_committed_without_outputs(path):
     assert not missing, f"{path.name}: no cell tagged {sorted(missing)}"
 
 
+def _api_names(tree) -> dict:
+    """{local name: object} of the notebook's imports from this project (jaxslider, tuning)."""
+    names = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in ("jaxslider", "tuning"):
+            mod = importlib.import_module(node.module)
+            for a in node.names:
+                if not hasattr(mod, a.name):  # a submodule (from jaxslider import cli)
+                    importlib.import_module(f"{node.module}.{a.name}")
+                assert hasattr(mod, a.name), f"{node.module} has no {a.name}"
+                names[a.asname or a.name] = getattr(mod, a.name)
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.split(".")[0] in ("jaxslider", "tuning"):
+                    names[a.asname or a.name] = importlib.import_module(a.name)
+    return names
+
+
+def _callee(func, names):
+    if isinstance(func, ast.Name):
+        return names.get(func.id)
+    if isinstance(func, ast.Attribute) and isinstance(func.value, ast.Name) and inspect.ismodule(names.get(func.value.id)):
+        target = getattr(names[func.value.id], func.attr, None)
+        assert target is not None, f"{func.value.id} has no {func.attr}"
+        return target
+    return None
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_imports_and_keywords_match_the_api(path):
+    """Without running it: every import of the notebook resolves and every keyword it passes to a
+    function of this project is one the function takes (for those with keyword options, one they accept)."""
+    import argparse
+
+    from jaxslider.commands.robustness import register, robustness
+    from jaxslider.identify import IdentifyConfig, run_identify
+    from jaxslider.robustness import robustness_study
+    from jaxslider.study import study
+    from tuning.job import DEFAULTS, tune
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    # the options of the functions that take keyword options (**options), as each checks them
+    options = {tune: set(DEFAULTS), study: set(DEFAULTS), run_identify: set(IdentifyConfig._fields),
+               robustness_study: set(vars(parser.parse_args(["robustness", "--out", "x.json"])))
+               | set(inspect.signature(robustness).parameters)}  # robustness_study(**o) is robustness(**o)
+    nb = nbformat.read(path, as_version=4)
+    tree = ast.parse("\n\n".join(c.source for c in nb.cells if c.cell_type == "code"), filename=path.name)
+    names = _api_names(tree)
+    checked = 0
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Call) or (fn := _callee(node.func, names)) is None or not callable(fn):
+            continue
+        try:
+            params = inspect.signature(fn).parameters
+        except (TypeError, ValueError):  # a builtin or a class without a signature
+            continue
+        takes_any = any(p.kind is p.VAR_KEYWORD for p in params.values())
+        allowed = set(params) | options.get(fn, set())
+        for kw in node.keywords:
+            if kw.arg is not None and (fn in options or not takes_any):
+                assert kw.arg in allowed, f"{path.name}, line {node.lineno}: {fn.__name__}() takes no keyword '{kw.arg}'"
+                checked += 1
+    assert checked >= 5, f"{path.name}: only {checked} keywords checked"
+
+
 def _pngs(cell) -> int:
     return sum(1 for o in cell.get("outputs", []) if o.get("output_type") in ("display_data", "execute_result")
                and "image/png" in o.get("data", {}))
@@ -65,7 +139,12 @@ SHARED = [p for p in NOTEBOOKS if p.name != "identify.ipynb"]
 TUNED = {}  # the autotune notebook's gains file, once it has run in this process
 
 
-@pytest.mark.parametrize("path", SHARED, ids=lambda p: p.name)
+def _executed(path):
+    """The parameter of the executing test: the autotune notebook in the default suite, the others slow."""
+    return pytest.param(path, id=path.name, marks=() if path.name == "autotune.ipynb" else pytest.mark.slow)
+
+
+@pytest.mark.parametrize("path", [_executed(p) for p in SHARED])
 def test_runs_top_to_bottom_in_quick_mode(path, tmp_path):
     extra = {"JAXSLIDER_GAINS": TUNED["gains"]} if path.name == "robustness.ipynb" and "gains" in TUNED else {}
     run_quick(path, tmp_path, extra)

@@ -369,15 +369,22 @@ def test_tune_bad_input_is_one_line_exit_2(tmp_path, capsys, args, pattern):
     assert not (tmp_path / "g.json").exists()
 
 
+# The settings of the CLI runs below, which are also the quick budget of notebooks/autotune.ipynb: the
+# notebook's kernel (one device, as the suite's workers) then finds their programs in the run's shared
+# compilation cache (tests/conftest.py). A requirement's bound is not compiled in: any max_error bound
+# runs the programs of the unmet-requirement test.
+CLI_TUNE = ["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "2",
+            "--test-realizations", "2", "--no-progress", "--repair", "0"]  # repair: test_stress.py
+
+
 def test_tune_command_writes_gains_plot_and_resumes(tmp_path, capsys):
     from jaxslider.gainsfile import read_gains_file
     out, plot = tmp_path / "g.json", tmp_path / "h.png"
-    common = ["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "1",
-              "--test-realizations", "1", "--no-progress", "--out", str(out), "--repair", "0"]  # repair: test_stress.py
+    common = [*CLI_TUNE, "--out", str(out)]
     rc = main([*common, "--iterations", "2", "--plot", str(plot)])
     text = capsys.readouterr().out
     assert rc == 0
-    assert "held out: 1 realizations" in text and "\nbefore " in text and "\nafter " in text, text
+    assert "held out: 2 realizations" in text and "\nbefore " in text and "\nafter " in text, text
     gf = read_gains_file(out)
     assert gf.provenance["preset"] == "realistic" and len(gf.provenance["tuning_losses"]) == 2
     for name in ("Delta_bar", "omega_f", "eta_gamma"):  # frozen by default
@@ -401,9 +408,8 @@ def test_tune_from_gains_that_diverge_everywhere_says_so_and_writes_nothing(tmp_
 def test_an_unmet_requirement_exits_3_and_still_writes_the_best_gains(tmp_path, capsys):
     import json as _json
     out, report = tmp_path / "g.json", tmp_path / "r.json"
-    rc = main(["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "2",
-               "--test-realizations", "2", "--iterations", "2", "--no-progress", "--require", "max_error<=1e-12",
-               "--checkpoint-dir", "", "--out", str(out), "--report", str(report), "--repair", "0"])
+    rc = main([*CLI_TUNE, "--iterations", "2", "--require", "max_error<=1e-12", "--checkpoint-dir", "", "--out", str(out),
+               "--report", str(report)])
     text = capsys.readouterr().out
     assert rc == 3 and "requirement max_error<=1e-12 not met" in text, text
     assert out.exists() and report.exists()
