@@ -34,7 +34,7 @@ jax.devices()  # start JAX now: later requests for more CPU devices have no effe
 # which left the notebook files to run last, on one worker, while the other had nothing left. A file not
 # listed counts 0 and keeps its place after these. test_notebooks.py comes after test_tuning.py: the
 # autotune notebook's quick tunings are test_tuning.py's CLI runs (CLI_TUNE), whose programs it then finds
-# in the shared cache (58 s in the suite against 150 s compiling its own).
+# in the shared cache (58 s in the suite; 150 s with its former quick budget, which shared nothing).
 FILE_SECONDS = {
     "test_robust_tuning.py": 233, "test_tuning.py": 203, "test_realtime.py": 81, "test_study.py": 72,
     "test_robustness.py": 63, "test_notebooks.py": 59, "test_fuzz.py": 49, "test_loop.py": 39, "test_identify.py": 35,
