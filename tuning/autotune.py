@@ -340,9 +340,11 @@ def _split(tree, R, B):
 
 
 # A horizon of at most this many checkpoint blocks is differentiated without checkpointing: its residuals
-# fit in memory (10 blocks of 100 periods x 16 realizations ~ 0.1 GiB, a tenth of 1e4 periods' 971 MiB,
-# docs/performance.md) and its gradient compiles 3-4 s faster (benchmarks/compile_time.py --block).
-SHORT_HORIZON_BLOCKS = 10
+# fit in memory (the default 0.5 s horizon, 50 blocks of 100 periods: the whole default run's peak resident
+# memory 1.28 GB against 1.22 GB checkpointed; 1e4 periods x 16 realizations take 971 MiB,
+# docs/performance.md), its gradient compiles 3-4 s faster and runs 5-11 % faster (no forward recomputed;
+# benchmarks/compile_time.py --block): the default run 288 s against 324 s on a 2-core AMD EPYC.
+SHORT_HORIZON_BLOCKS = 50
 
 
 def _checkpoint_block(block: int, config) -> int:

@@ -183,7 +183,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         chatter_weight, lr, patience, risk ('mean' | 'cvar:ALPHA' | 'worst'), require ('NAME<=BOUND',
         ...), require_quantile, restarts, spread, devices ('auto' | N), seed, test_seed (default: seed),
         budget [s] (wall time of the tuning loop; a repair pass, below, takes what is left of it and at
-        least a quarter of it more), block (rollout checkpoint block [periods]; a horizon of at most 10 blocks is not checkpointed),
+        least a quarter of it more), block (rollout checkpoint block [periods]; a horizon of at most 50 blocks is not checkpointed),
         grad_quantizer ('noise': the quantiser's additive-noise model in gradient passes; 'round': the
         true quantiser with a straight-through derivative, as before issue 12), validate_every (iterations
         between validations on the full run; patience counts validations), penalty (rho of the
