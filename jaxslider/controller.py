@@ -348,8 +348,11 @@ def controller_step(gains: Gains, consts: Constants, cfg: ControllerConfig,
 
     # Step 5: ideal model input (Eq. 32).
     f_u_star = cfg.m / gains.p3 * (-gains.p1 * e_star - gains.p2 * de_star) - f0(cfg, y_star, v_star) + cfg.m * ref.ddr
-    a_star = (f0(cfg, y_star, v_star) + f_u_star) / cfg.m  # Eq. 3
-    dde_star = a_star - ref.ddr  # Eq. 28
+    # Eq. 3 with Eq. 32 is the ideal loop p3 e*'' + p2 e*' + p1 e* = 0 (Eq. 28): e*'' in that closed form,
+    # not as a* - r'' (equal in exact arithmetic), so that e* = e*' = 0 gives e*'' = 0 and s = 0 exactly at
+    # the start. Eq. 37 with a small gamma1 is nearly the sign law: K1 |s|^gamma1 turns a rounding residue of
+    # s (1e-17) into a kick of ~K1 that depends on how the compiler orders the arithmetic (docs/model.md).
+    dde_star = (-gains.p1 * e_star - gains.p2 * de_star) / gains.p3  # Eq. 28
 
     # Step 6: sliding surface (Eq. 29; PAPER-NOTES 1) and control input (Eq. 33, 37).
     if cfg.surface == "consistent":

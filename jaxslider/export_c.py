@@ -317,7 +317,7 @@ double jaxslider_ctrl_step(jaxslider_ctrl_t *c, double y_meas)
     const double T = DT;
     const int first = c->k == 0;
     double r, dr, ddr, q0, q1, y_star, v_star, v_meas, e, de, dde_meas, x0, x1, sigma, gamma;
-    double rk, delta_hat, kk, e_star, de_star, f0s, f_u_star, a_star, dde_star, s, ds, ddf_q;
+    double rk, delta_hat, kk, e_star, de_star, f0s, f_u_star, dde_star, s, ds, ddf_q;
     double comp, f_u, phi, i_des, u, ey, ev, v1, v2, denom, y_hat, v_hat;
     int i;
 
@@ -421,8 +421,7 @@ double jaxslider_ctrl_step(jaxslider_ctrl_t *c, double y_meas)
     /* Step 5: ideal model input (Eq. 32) */
     f0s = f0(y_star, v_star);
     f_u_star = M_NOM / G_P3 * (-G_P1 * e_star - G_P2 * de_star) - f0s + M_NOM * ddr;
-    a_star = (f0s + f_u_star) / M_NOM; /* Eq. 3 */
-    dde_star = a_star - ddr;
+    dde_star = (-G_P1 * e_star - G_P2 * de_star) / G_P3; /* Eq. 28, closed form (controller.py) */
 
     /* Step 6: sliding surface (Eq. 29) and control input (Eq. 33, 37) */
     if (CONSISTENT)

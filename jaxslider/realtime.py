@@ -550,8 +550,7 @@ class Controller:
         # Step 5: ideal model input
         f0s = self.f0(y_star, v_star)
         f_u_star = self.m / g["p3"] * (-g["p1"] * e_star - g["p2"] * de_star) - f0s + self.m * ddr  # Eq. 32
-        a_star = (f0s + f_u_star) / self.m
-        dde_star = a_star - ddr
+        dde_star = (-g["p1"] * e_star - g["p2"] * de_star) / g["p3"]  # Eq. 28, closed form (controller.py)
 
         # Step 6: surface and control input
         if self.surface == "consistent":

@@ -117,6 +117,23 @@ def test_new_observers_whole_run_reproduce_the_jax_simulation(tmp_path, observer
     assert rel(u_c, traj.u) <= TOL
 
 
+def test_a_near_sign_law_agrees_from_the_start(tmp_path):
+    """gamma1 = 0.001 (the tuner's lower box bound, reached by a quick tuning run): Eq. 37 is then nearly
+    sign(s), so a rounding residue of s (1e-17) becomes a kick of ~K1. Started at rest on the reference,
+    s = 0 exactly in the first period, in JAX as in C, and the three loops agree (they differed by 4e-4
+    relative when e*'' was a* - r'' and XLA's rounding left s = -7.7e-17)."""
+    preset = js.get_preset("realistic")
+    preset = preset._replace(gains=preset.gains._replace(gamma1=np.float64(1e-3)),
+                             config=dataclasses.replace(preset.config, duration=0.03))
+    traj = js.simulate(*preset)
+    assert float(traj.s[0]) == 0.0
+    y = np.asarray(traj.y_meas)
+    obj = preset_obj(preset)
+    u_c = run_driver(build(tmp_path, obj), "ctrl", y, tmp_path)
+    u_np = realtime.Controller.from_dict(obj).run(y)
+    assert rel(u_c, u_np) <= TOL and rel(u_c, traj.u) <= TOL, (rel(u_c, u_np), rel(u_c, traj.u))
+
+
 def _ctrl(**changes):
     return dataclasses.replace(js.get_preset("paper").config.controller, **changes)
 
