@@ -17,8 +17,8 @@ seed, N, TRAIN)`, N = `tuning.job.DEFAULTS['realizations']`, 16), quantiser repl
 
 Tuners:
     gradient  `tuning.tune(..., explore=0)`: the gradient alone, otherwise tune's defaults (L-BFGS,
-              4 restarts, 80 iterations, patience 20), no held-out evaluation of its own (test_realizations=0)
-    hybrid    `tuning.tune(..., explore=40)`: 40 generations of CMA-ES (tuning/explore.py, as the cma tuner
+              4 restarts, 80 iterations, a validation every 4), no held-out evaluation of its own (test_realizations=0)
+    hybrid    `tuning.tune(...)`: its default 30 generations of CMA-ES (tuning/explore.py, as the cma tuner
               below, on the same training loss), then the gradient tuner with its defaults from the
               best point found, inside the same budget (`--explore G` sets the generations)
     cma       `tuning.explore.CMASearch`: `cma.CMAEvolutionStrategy(z0, 0.3, {'seed': seed + 1, 'verbose': -9})`, default
@@ -84,7 +84,7 @@ PRESET = "realistic"
 # the problem of `jaxslider tune`'s defaults (tuning.job.DEFAULTS: 16 realizations, 0.5 s, settle 0.05 s,
 # chatter weight 0.1, risk mean); --quick: a smoke run that finishes in seconds
 FULL = dict(duration=None, horizon=None, realizations=None, settle=None, chatter_weight=None, budget="auto",
-            held_out=256, explore=40)
+            held_out=256, explore=None)
 QUICK = dict(duration=0.05, horizon=0.02, realizations=2, settle=0.005, chatter_weight=0.1, budget=5.0,
              held_out=8, explore=3)
 OPTUNA_BOX = 3.0  # half-width of optuna's search box around z0, per unconstrained coordinate
@@ -592,7 +592,7 @@ def parse_args(argv):
     p.add_argument("--test-seed", type=int, default=1000, help="held-out seed, as robustness --seed (default 1000)")
     p.add_argument("--tuners", default=",".join(TUNERS), help=f"comma-separated subset of {','.join(TUNERS)}")
     p.add_argument("--explore", type=int, default=None, metavar="G",
-                   help="CMA-ES generations of the hybrid before its gradient phase (default 40, --quick 3)")
+                   help="CMA-ES generations of the hybrid before its gradient phase (default tune's, --quick 3)")
     p.add_argument("--devices", default="auto", help="devices per tuner: 'auto' (one CPU device per core) or N")
     p.add_argument("--startup-weight", type=lambda t: t if t == "auto" else float(t), default=None, metavar="W",
                    help="the loss's weight of the start-up (t < settle) for every tuner: auto (settle / duration, "
@@ -658,7 +658,7 @@ def parse_args(argv):
                       settle=pick("settle") if a.settle is None else a.settle, chatter_weight=pick("chatter_weight"),
                       startup_weight=d.get("startup_weight", 0.0) if a.startup_weight is None else a.startup_weight, seed=a.seed,
                       test_seed=a.test_seed, held_out=held, devices=a.devices, quick=a.quick,
-                      explore=base["explore"] if a.explore is None else a.explore,
+                      explore=pick("explore") if a.explore is None else a.explore,
                       stress=d.get("stress", 0) if a.stress is None else a.stress,
                       tuner_seed=a.seed if a.tuner_seed is None else a.tuner_seed, scan_corners=a.scan_corners)
     return a

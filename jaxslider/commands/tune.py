@@ -93,7 +93,8 @@ def register(sub):
                                                               "cosine decay to 3 %%; L-BFGS: its first step "
                                                               "(default %(default)s)")
     p.add_argument("--patience", type=int, default=d["patience"],
-                   help="stop after this many iterations without a better validation risk (default %(default)s; 0: never)")
+                   help="stop after this many validations (every --validate-every iterations) without a better validation "
+                        "risk (default %(default)s; 0: never)")
     p.add_argument("--freeze", metavar="NAME,...",
                    help="gains kept fixed (default: Delta_bar and the gains the controller does not use; '' for none)")
     p.add_argument("--checkpoint-dir", metavar="DIR", help="where to checkpoint (default: OUT.ckpt; '' for none)")
