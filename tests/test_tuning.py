@@ -49,13 +49,15 @@ def test_gradient_matches_central_differences_for_every_gain():
     """A smooth loop (gamma1 = gamma2 = 1; the filtered differentiator and the shape adaptation on, so
     omega_f and eta_gamma matter too), the paper plant with a larger smooth uncertainty (ripple and
     tanh Coulomb friction, a faster observer: p_eps 0.5, G1 = G2 = 200, without which G1 moves the
-    loss by 2e-9 relative per unit, at the floating-point noise of central differences; eta_gamma = 3:
-    with the per-component kurtosis phi stays nearer K(gamma) here and Table 1's 0.1 moves the loss by
-    only 2.4e-6 relative per unit) so that every gain moves the loss well above its floating-point
-    noise. AD (reverse mode) against central differences, relative error <= 1e-4."""
+    loss by 2e-9 relative per unit, at the floating-point noise of central differences; eta_gamma = 30:
+    with the per-component kurtosis phi stays nearer K(gamma) here, and at 3 a 1 % change of eta_gamma
+    moves the loss by 6e-10 relative, where the differences' steps of 1e-3 and below are in rounding
+    noise (their estimates off by 1e-4 to 6e-3; at 30: 8e-8 relative, 1.4e-7 at a 1e-3 step) so that
+    every gain moves the loss well above its floating-point noise. AD (reverse mode) against central
+    differences, relative error <= 1e-4."""
     gains, plant, _ = get_preset("paper")
     plant = plant._replace(ripple_amp=jnp.asarray(0.02), coulomb=jnp.asarray(0.005), coulomb_v=jnp.asarray(1e-3))
-    gains = _g(gains, gamma1=1.0, gamma2=1.0, p_eps=0.5, G1=200.0, G2=200.0, eta_gamma=3.0)
+    gains = _g(gains, gamma1=1.0, gamma2=1.0, p_eps=0.5, G1=200.0, G2=200.0, eta_gamma=30.0)
     # the ideal model starts at the sample, 2 um off r(0): with ideal_init = reference the exact
     # ideal model is y* = r, and p1-p3 (its poles) do not act (docs/model.md section 7)
     cfg = with_controller(get_preset("paper"), differentiator="filtered", ideal_init="plant",
