@@ -17,8 +17,8 @@ seed, N, TRAIN)`, N = `tuning.job.DEFAULTS['realizations']`, 16), quantiser repl
 
 Tuners:
     gradient  `tuning.tune(..., explore=0)`: the gradient alone, otherwise tune's defaults (L-BFGS,
-              4 restarts, 80 iterations, a validation every 4), no held-out evaluation of its own (test_realizations=0)
-    hybrid    `tuning.tune(...)`: its default 30 generations of CMA-ES (tuning/explore.py, as the cma tuner
+              4 restarts, 80 iterations, patience 20), no held-out evaluation of its own (test_realizations=0)
+    hybrid    `tuning.tune(...)`: its default 40 generations of CMA-ES (tuning/explore.py, as the cma tuner
               below, on the same training loss), then the gradient tuner with its defaults from the
               best point found, inside the same budget (`--explore G` sets the generations)
     cma       `tuning.explore.CMASearch`: `cma.CMAEvolutionStrategy(z0, 0.3, {'seed': seed + 1, 'verbose': -9})`, default

@@ -26,15 +26,13 @@ import numpy as np
 from . import parallel
 from .risk import parse_requirement, parse_risk, satisfied_fraction
 
-# Defaults of `jaxslider tune` (what fits in 5 minutes on a 2-core CPU, evaluation included). Since 2026-12-21:
-# 30 CMA-ES generations and a validation every 4 iterations (patience 10 validations, 40 iterations as before),
-# 40 and 2 before, to fit on a 1.9x slower 2-core AMD EPYC (docs/tuning.md, "The default's budget")
+# Defaults of `jaxslider tune` (what fits in 5 minutes on a 2-core CPU, evaluation included)
 DEFAULTS = dict(
     realizations=16, val_realizations=None, test_realizations=64, iterations=80, horizon=0.5,
-    final_horizon=None, final_iterations=0, settle=0.05, chatter_weight=0.1, lr=0.1, patience=10,
+    final_horizon=None, final_iterations=0, settle=0.05, chatter_weight=0.1, lr=0.1, patience=20,
     risk="mean", require=(), require_quantile=0.99, restarts=4, spread=0.5, devices="auto", seed=0,
-    test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=4,
-    penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="lbfgs", prune_at=10, explore=30,
+    test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
+    penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="lbfgs", prune_at=10, explore=40,
     startup_weight="auto", stress=0.01, repair=40,
 )
 OPTIMIZERS = ("adam", "lbfgs")
