@@ -171,6 +171,19 @@ def test_tuned_from_a_gains_file(tmp_path, reference_report):
     assert tuned["tracking_rms"] == reference_report["configurations"]["paper"]["tracking_rms"]
 
 
+def test_a_gains_file_for_another_reference_is_named(tmp_path):
+    from jaxslider import gainsfile
+    from jaxslider.commands.robustness import _reference_note
+    gains, _, cfg = get_preset("realistic")
+    same, sine = tmp_path / "same.json", tmp_path / "sine.json"
+    gainsfile.write_gains_file(same, gains, cfg.controller, cfg.reference, gainsfile.default_provenance())
+    other = dataclasses.replace(cfg.reference, kind="sine", freq=5.0)
+    gainsfile.write_gains_file(sine, gains, cfg.controller, other, gainsfile.default_provenance())
+    assert _reference_note(str(same), cfg.reference) is None
+    note = _reference_note(str(sine), cfg.reference)
+    assert "kind 'sine' (study: 'paper')" in note and "freq 5.0 (study: 2.0)" in note and "amplitude" not in note
+
+
 @pytest.mark.parametrize("extra,pattern", [
     (["--compare", "paper,foo"], r"unknown configuration 'foo'"),
     (["--compare", "tuned"], r"--compare tuned needs --gains"),

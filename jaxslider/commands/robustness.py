@@ -129,6 +129,19 @@ def _configurations(args, preset, names):
     return out
 
 
+def _reference_note(path, run_ref) -> str | None:
+    """A line saying that the gains file `path` was written for another reference than the study's
+    `run_ref` (every configuration runs the study's, so that all do the same task); None if the same."""
+    from ..gainsfile import read_gains_file
+    ref = read_gains_file(path).reference
+    if ref == run_ref:
+        return None
+    diff = ", ".join(f"{k} {getattr(ref, k)!r} (study: {getattr(run_ref, k)!r})"
+                     for k in ref.__dataclass_fields__ if getattr(ref, k) != getattr(run_ref, k))
+    return (f"note: {path} was written for another reference ({diff}); the study runs every configuration, "
+            f"tuned included, on its own reference (change it with --set reference.NAME=VALUE)")
+
+
 def _parse_compare(args) -> list[str]:
     raw = args.compare if args.compare is not None else (("tuned," if args.gains else "") + DEFAULT_COMPARE)
     names = [x.strip() for x in raw.split(",") if x.strip()]
@@ -242,6 +255,9 @@ def study(args, say=None) -> StudyResult | None:
     if say:
         say(f"robustness: {setup_label(args)}, {args.realizations} realizations x {len(configs)} configurations, "
             f"{cfg.duration:g} s at {cfg.controller.dt:g} s, {args.devices} device(s), chunk {args.chunk}")
+        note = _reference_note(args.gains, cfg.reference) if args.gains else None
+        if note:
+            say(note)
     t0 = time.perf_counter()
     report, raw = run_study(configs, preset.plant, spec, args.realizations, args.seed,
                             study=StudyConfig(error_bound=args.bound), chunk=args.chunk, n_devices=args.devices,
