@@ -273,6 +273,17 @@ def _isnan(a):
     return np.isnan(np.asarray(a, np.float64))
 
 
+def best_time(f, repeat: int = 5) -> float:
+    """The least of `repeat` timings [s] of f(), after one call (its compilation)."""
+    f()
+    t = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        f()
+        t.append(time.perf_counter() - t0)
+    return min(t)
+
+
 def measure_costs(P, repeat: int = 5) -> dict:
     """Seconds of one training forward (1 candidate x B realizations, horizon), one gradient (tune's
     jacobian pass, smoothed quantiser, block 100) and one validation (B realizations, full run),
@@ -289,15 +300,7 @@ def measure_costs(P, repeat: int = 5) -> dict:
     g = jax.tree.map(lambda a: np.repeat(a, len(idx)), fwd.gains([z_vector(P)]))
     z = [z_vector(P)]
 
-    def best(f):
-        f()
-        t = []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            f()
-            t.append(time.perf_counter() - t0)
-        return min(t)
-
+    best = lambda f: best_time(f, repeat)
     t_f = best(lambda: fwd(z))
     t_g = best(lambda: jac(g, jax.tree.map(lambda a: a[idx], fwd.plants), fwd.keys[idx]))
     t_v = best(lambda: val(z))

@@ -38,6 +38,7 @@ class SimConfig:
     y0: float = 0.0  # initial position offset from r(0) [m]
     unroll: int = 1  # lax.scan unroll factor (speed only)
     law: str = "smc"  # control law: 'smc' (the paper's, controller.py) or 'pid' (baseline.py)
+    forward_mode: bool = False  # the plant's RK4 stages traced for jax.jvp / jacfwd (plant.rk4_period; same values)
 
     def __post_init__(self):
         validate_sim_config(self)
@@ -80,8 +81,9 @@ def validate_sim_config(cfg: "SimConfig") -> None:
     _int_setting("n_substeps", cfg.n_substeps, 1, MAX_SUBSTEPS)
     _int_setting("max_delay", cfg.max_delay, 0, MAX_DELAY)
     _int_setting("unroll", cfg.unroll, 1, MAX_UNROLL)
-    if not isinstance(cfg.force_actuator, (bool, np.bool_)):
-        raise ValueError(f"sim.force_actuator = {cfg.force_actuator!r} must be true or false")
+    for name in ("force_actuator", "forward_mode"):
+        if not isinstance(getattr(cfg, name), (bool, np.bool_)):
+            raise ValueError(f"sim.{name} = {getattr(cfg, name)!r} must be true or false")
     if not isinstance(cfg.law, str) or cfg.law not in LAWS:
         raise ValueError(f"law = {cfg.law!r} is unknown (allowed: {', '.join(LAWS)})")
     _check_actuator(cfg.force_actuator, cfg.controller.force_to_voltage)
@@ -221,7 +223,8 @@ def make_step(plant: PlantParams, config: SimConfig):
         slot = jnp.arange(config.max_delay + 1) == jnp.clip(plant.delay.astype(jnp.int32), 0, config.max_delay)
         applied = jnp.sum(jnp.where(slot, pending, 0.0))
         applied = jnp.clip(applied, -plant.u_max, plant.u_max)
-        x1 = rk4_period(plant, inp.t, state.x, applied, cc.dt, config.n_substeps, config.force_actuator)
+        x1 = rk4_period(plant, inp.t, state.x, applied, cc.dt, config.n_substeps, config.force_actuator,
+                        forward_mode=config.forward_mode)
         (y, v), (y1, v1) = state.x[:2], x1[:2]
         # Eq. 2 over the period, in the controller's nominal model: exact integrals of v and y
         # (trapezoid for y), so delta is what m y'' = f0 + f_u leaves unexplained.

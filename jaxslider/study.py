@@ -78,6 +78,9 @@ TUNE_OPTIONS = ("realizations", "iterations", "horizon", "risk", "lr", "restarts
 # the study tunes each structure by the gradient alone unless explore= is given: `jaxslider tune`'s
 # 40 CMA-ES generations take ~50 s of the default 60 s per structure on a 2-core CPU
 STUDY_EXPLORE = 0
+# the tuner the study's figures (docs/observers.md) were measured with: tune's default became Gauss-Newton,
+# 30 iterations, repair 20, after them (docs/tuning.md, "Gauss-Newton on the residuals"); not yet measured here
+STUDY_TUNER = dict(optimizer="lbfgs", iterations=80, repair=40)
 
 
 def parse_structures(raw) -> list[str]:
@@ -185,7 +188,7 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
     n_train = tune_options.get("realizations", DEFAULTS["realizations"])
     if isinstance(n_train, bool) or not isinstance(n_train, int) or n_train < 1:
         raise ValueError(f"--train-realizations = {n_train!r} must be an integer >= 1")
-    o = {**DEFAULTS, "explore": STUDY_EXPLORE, **tune_options, "budget": budget, "devices": devices, "seed": seed}
+    o = {**DEFAULTS, "explore": STUDY_EXPLORE, **STUDY_TUNER, **tune_options, "budget": budget, "devices": devices, "seed": seed}
     parse_risk(o["risk"])
     check_options(o)
     for name, v, low in (("--realizations", test_realizations, 1), ("--chunk", chunk, 2)):

@@ -72,7 +72,7 @@ def test_the_tuner_runs_with_lbfgs_and_lowers_the_training_risk():
 def test_an_unknown_optimizer_is_refused_in_one_line(capsys, tmp_path):
     from test_bad_input import refused
     from tuning import tune
-    with pytest.raises(ValueError, match=r"^--optimizer = 'sgd' is unknown \(allowed: adam, lbfgs\)$"):
+    with pytest.raises(ValueError, match=r"^--optimizer = 'sgd' is unknown \(allowed: adam, lbfgs, gn\)$"):
         tune("realistic", optimizer="sgd")
     refused(capsys, ["tune", "--optimizer", "sgd", "--out", tmp_path / "never.json"], "--optimizer", "'sgd'",
             folder=tmp_path)

@@ -73,7 +73,7 @@ def test_tune_reports_the_corners_where_the_driver_limit_is_exceeded_and_their_c
     rp = json.loads(report.read_text())["repair"]  # no gains keep |u| <= 1 nV: the repair pass cannot help
     assert rp["scenarios"] == rp["failed_after"] and len(rp["scenarios"]) == 8 and not rp["kept"]
     assert rp["iterations"] == 2 and rp["scenario_c"] > 0
-    assert "repair pass: the first selection failed 8 corner(s)" in text and "not selected" in text, text
+    assert "repair pass: the best validated iterate failed 8 corner(s)" in text and "not selected" in text, text
     s = json.loads(report.read_text())["stress"]
     j = uncertainty.load_spec(spec).names.index("u_max")  # the spec's own field order
     low = np.flatnonzero(uncertainty.stress_design(5)[:, j] < 0).tolist()

@@ -26,7 +26,9 @@ their gradients (`objective.realization_jacobian`; diverged realizations count w
 loss and zero gradient), in the gradient pass with the quantiser's additive-noise model
 (`objective.smooth_quantiser`); the risk over realizations (`risk.py`: mean, CVaR, worst) plus
 each requirement's augmented-Lagrangian term; chain rule to z, frozen gains' gradients set to
-zero, clip_by_global_norm, the optimizer's update (per restart), frozen gains put back. Every
+zero, clip_by_global_norm, the optimizer's update (per restart), frozen gains put back. (With
+`GaussNewton`, tune's default: a forward-mode pass in the free z instead, `gauss_newton.realization_gn`,
+and `_update_gn` forms the batch's gradient and Gauss-Newton Hessian and solves for the step.) Every
 `validate_every` iterations the validation risk and requirement values of the gains the gradient
 was taken at are computed on `val_config` (by default the tuning horizon; `jaxslider tune` uses the
 full evaluation run, so slow instabilities are seen during tuning) with the true quantiser; the
@@ -67,6 +69,7 @@ from jaxslider.ranges import Range
 from .checkpoint import (CHECKPOINT_FILE, HIST_SCALARS, empty_history, fingerprint, gains_dict,
                          load_checkpoint, save_checkpoint)
 from . import parallel
+from .gauss_newton import GaussNewton, gn_step, held, realization_gn
 from .lbfgs import LBFGSState, forget_gradient
 from .objective import Objective, realization_jacobian, realization_terms, smooth_quantiser
 from .realizations import TRAIN, VALIDATION, Realizations, concat, max_delay, realization_set
@@ -261,6 +264,8 @@ class TuneResult(NamedTuple):
     stress_skipped: int = 0  # better validated iterates passed over because they fail a stress corner
     val_loss_unchecked: float = math.nan  # the best validation risk before the stress check
     stress_failed: tuple = ()  # indices of the stress corners the selected gains fail
+    unchecked_gains: object = None  # the best validated gains before the stress check (== gains if it passed)
+    unchecked_failed: tuple = ()  # indices of the stress corners those fail
 
 
 def _history_arrays(h: dict, r: int, m: int) -> History:
@@ -360,6 +365,13 @@ def _jacobian_map(config, objective, fields, block, mesh, chunk):
 
 
 @functools.lru_cache(maxsize=64)
+def _gn_map(config, objective, free, transforms, fields, mesh, chunk):
+    """ElementMap of (Terms, g, H, metric gradients) per (z, plant, key) element (gauss_newton.py)."""
+    return parallel.element_map(lambda z, p, k: realization_gn(z, p, k, config, objective, free, transforms, fields),
+                                mesh, chunk)
+
+
+@functools.lru_cache(maxsize=64)
 def _terms_map(config, objective, mesh, chunk):
     return parallel.element_map(lambda g, p, k: realization_terms(g, p, k, config, objective), mesh, chunk)
 
@@ -407,6 +419,39 @@ def _update(z, opt_state, lam, scale, on, terms, jac, *, transforms, objective, 
         return z_new, st_r, norm
 
     z_new, opt_state, norm = jax.vmap(update)(z, g_gains, opt_state, scale)
+    return z_new, opt_state, f, c, norm, jnp.sum(main.diverged, axis=1)
+
+
+@functools.partial(jax.jit, static_argnames=("transforms", "free", "objective", "opt", "risk", "reqs", "q", "rho",
+                                              "fields", "shape", "scenarios"))
+def _update_gn(z, opt_state, lam, scale, on, terms, g_el, H_el, mg_el, *, transforms, free, objective, opt, risk, reqs,
+               q, rho, fields, shape, scenarios=0):
+    """`_update` for the Gauss-Newton optimizer (gauss_newton.py): from the elements' terms, z-gradients
+    g_el (E, d), Hessians H_el (E, d, d) and metric gradients mg_el (E, m, d), the batch's g and H per
+    restart (risk weights, and each requirement's augmented-Lagrangian gradient and curvature), then
+    `gn_step`. Returns what `_update` returns."""
+    terms, g_el, H_el, mg_el = (_split(t, *shape) for t in (terms, g_el, H_el, mg_el))
+    tr = dict(transforms)
+    main = _risk_part(terms, scenarios)
+    f = risk_value(main.loss, risk)
+    c = _constraints(terms, reqs, objective, q, scenarios)
+    on_cols = lambda w, cols: jnp.zeros(terms.loss.shape, w.dtype).at[:, cols].set(w)  # (R, B) weights
+    w = on_cols(risk_weights(main.loss, risk), slice(0, -scenarios) if scenarios else slice(None))
+    G = jnp.einsum("rb,rbd->rd", w, g_el)
+    H = jnp.einsum("rb,rbde->rde", w, H_el)
+    for j, (r, cols, qq) in enumerate(_scopes(reqs, q, scenarios)):
+        gm = _constraint_metric(_cols(terms, cols), r, objective)
+        dc = jnp.einsum("rb,rbd->rd", on_cols(quantile_weights(gm, qq) / constraint_quantile(gm, qq)[:, None], cols),
+                        mg_el[:, :, fields.index(r.field), :])  # d c / d z
+        act = lam[:, j] + rho * c[:, j]
+        G = G + (on * jnp.maximum(0.0, act))[:, None] * dc  # d psi / d z
+        H = H + (on * rho * (act > 0))[:, None, None] * dc[:, :, None] * dc[:, None, :]
+    lo = jnp.asarray([tr[n].z_low if tr[n].kind in ("box", "box_log") else -jnp.inf for n in free])
+    hi = jnp.asarray([tr[n].z_high if tr[n].kind in ("box", "box_log") else jnp.inf for n in free])
+    zf = jnp.stack([getattr(z, n) for n in free], axis=-1)  # (R, d)
+    zf_new = jax.vmap(lambda a, g, h, sc: gn_step(a, g, h, lo, hi, sc, opt.damping))(zf, G, H, scale)
+    z_new = z._replace(**{n: zf_new[:, i] for i, n in enumerate(free)})
+    norm = jnp.sqrt(jnp.sum(jnp.where(jax.vmap(held, in_axes=(0, 0, None, None))(zf, G, lo, hi), 0.0, G) ** 2, axis=1))
     return z_new, opt_state, f, c, norm, jnp.sum(main.diverged, axis=1)
 
 
@@ -507,7 +552,9 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
       iterations: optimizer steps (the total of `stages` when given); optimizer: any optax
         GradientTransformation, applied per restart (default Adam, learning_rate with a cosine decay
         over the iterations); the z-gradient is clipped by optax.clip_by_global_norm(clip_norm) first
-        (clip_norm <= 0: no clipping).
+        (clip_norm <= 0: no clipping). Or `gauss_newton.GaussNewton()`: a forward-mode pass per
+        realization gives the z-gradient and the Gauss-Newton Hessian of its loss, and the step solves
+        their damped system (gauss_newton.py; clip_norm and learning_rate unused).
       freeze: names of gains kept at their start; bounds: {name: (low, high)} narrowing its range.
       patience: stop after this many validations without a new best (0: never).
       risk: 'mean' | 'cvar:ALPHA' | 'worst' (risk.py), over the realizations' losses; the training
@@ -618,13 +665,21 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                                                               _layout(val, rows, mesh, chunk)))
     opt = optimizer if optimizer is not None else default_optimizer(float(learning_rate), iterations)
     metric_fields = _metric_fields(reqs)
-    jac_maps = [_jacobian_map(c, objective, metric_fields, _checkpoint_block(rollout_checkpoint, c), mesh, chunk)
-                for c, _ in stages]
+    gauss_newton = isinstance(opt, GaussNewton)
+    if gauss_newton:  # forward mode: per element the z-gradient and the Gauss-Newton Hessian (gauss_newton.py)
+        jac_maps = [_gn_map(c, objective, free, static_tr, metric_fields, mesh, chunk) for c, _ in stages]
+        updates = {r: functools.partial(_update_gn, transforms=static_tr, free=free, objective=objective, opt=opt, risk=r,
+                                        reqs=reqs, q=float(quantile), rho=float(rho), fields=metric_fields,
+                                        scenarios=n_scen)
+                   for r in {parse_risk("mean"), risk}}
+    else:
+        jac_maps = [_jacobian_map(c, objective, metric_fields, _checkpoint_block(rollout_checkpoint, c), mesh, chunk)
+                    for c, _ in stages]
+        updates = {r: functools.partial(_update, transforms=static_tr, objective=objective, opt=opt,
+                                        clip_norm=float(clip_norm), risk=r, reqs=reqs, q=float(quantile), rho=float(rho),
+                                        fields=metric_fields, scenarios=n_scen)
+                   for r in {parse_risk("mean"), risk}}
     val_map = _terms_map(val_config, objective, mesh, chunk)
-    updates = {r: functools.partial(_update, transforms=static_tr, objective=objective, opt=opt, clip_norm=float(clip_norm),
-                                    risk=r, reqs=reqs, q=float(quantile), rho=float(rho), fields=metric_fields,
-                                    scenarios=n_scen)
-               for r in {parse_risk("mean"), risk}}
     val_reduce = functools.partial(_val_reduce, objective=objective, risk=risk, reqs=reqs, q=float(quantile),
                                    scenarios=n_scen)
 
@@ -633,9 +688,10 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         and the (R,) risk, (R, m) constraints, |grad|, diverged count (NaN, inf, -1 for the others)."""
         lay, ix = layouts(rows)[0], np.asarray(rows)
         sub = lambda t: jax.tree.map(lambda a: np.asarray(a)[ix], t)
-        terms, jac = jac_maps[stage_of[k]](lay.gains(_gains_of(z, transforms=static_tr)), lay.plants, lay.keys)
+        per_element = lay.gains(z if gauss_newton else _gains_of(z, transforms=static_tr))
+        out = jac_maps[stage_of[k]](per_element, lay.plants, lay.keys)  # (terms, jac) or (terms, g, H, mg)
         z_n, opt_n, f, c, norm, ndiv = updates[risk if k >= risk_from else parse_risk("mean")](
-            sub(z), sub(opt_state), lam[ix], scale[ix], on, terms, jac, shape=(lay.R, lay.B))
+            sub(z), sub(opt_state), lam[ix], scale[ix], on, *out, shape=(lay.R, lay.B))
         put = lambda full, part: jax.tree.map(lambda a, b: _put(a, ix, b), full, part)
         return (put(z, z_n), put(opt_state, opt_n), _spread(f, ix, R, math.nan), _spread(c, ix, R, math.inf),
                 _spread(norm, ix, R, math.nan), _spread(ndiv, ix, R, -1))
@@ -797,7 +853,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         state["stopped"] = "iterations"
     save()
     gains_type = type(gains0)
-    skipped, unchecked, failed = 0, state["best_val"], ()
+    skipped, unchecked, failed, unchecked_failed = 0, state["best_val"], (), ()
+    unchecked_best = dict(state["best"])
     if stress is not None and state["validated"]:
         bad_of = {}  # (k, r) -> (G,) corners failed
 
@@ -815,6 +872,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         pick, skipped = _stress_pick(state["validated"], lambda c: tuple(hist["gains"][n][c[2]][c[3]] for n in fields),
                                      stress_failures)
         failed = tuple(np.flatnonzero(bad_of[(pick[2], pick[3])]).tolist())
+        first = min(state["validated"])  # the best before the check (rank 0 of the pick's order)
+        unchecked_failed = tuple(np.flatnonzero(bad_of[(first[2], first[3])]).tolist())
         if skipped:
             k_p, r_p = pick[2], pick[3]
             state.update(best_key=pick[:2], best_val=pick[4], best_iter=k_p, best_restart=r_p, best_c=pick[5:],
@@ -827,7 +886,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                       final_gains=final, history=_history_arrays(hist, r, m), stopped=state["stopped"], free=free,
                       best_restart=r, feasible=all(c <= 0 for c in best_c), val_constraints=best_c,
                       multipliers=tuple(np.asarray(state["lam"]).reshape(R, m)[r].tolist()), explored=explored,
-                      stress_skipped=skipped, val_loss_unchecked=unchecked, stress_failed=failed)
+                      stress_skipped=skipped, val_loss_unchecked=unchecked, stress_failed=failed,
+                      unchecked_gains=to_gains(unchecked_best), unchecked_failed=unchecked_failed)
 
 
 def _stress_pick(validated: list, gains_of: Callable, failures: Callable):

@@ -1,7 +1,7 @@
 """`tune`: the whole `jaxslider tune` job as one Python call, with the command's defaults.
 
     from tuning import tune
-    res = tune("realistic", risk="cvar:0.9", require=["max_error<=80e-9"])
+    res = tune("realistic", require=["max_error<=80e-9"])
     print(res.text)                       # the report the command prints
     res.report["held_out"]["after"]       # robustness-study statistics of the tuned gains
     res.plot()                            # tuning history figure
@@ -28,14 +28,15 @@ from .risk import parse_requirement, parse_risk, satisfied_fraction
 
 # Defaults of `jaxslider tune` (what fits in 5 minutes on a 2-core CPU, evaluation included)
 DEFAULTS = dict(
-    realizations=16, val_realizations=None, test_realizations=64, iterations=80, horizon=0.5,
+    realizations=16, val_realizations=None, test_realizations=64, iterations=30, horizon=0.5,
     final_horizon=None, final_iterations=0, settle=0.05, chatter_weight=0.1, lr=0.1, patience=20,
     risk="mean", require=(), require_quantile=0.99, restarts=4, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
-    penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="lbfgs", prune_at=10, explore=40,
-    startup_weight="auto", stress=0.01, repair=40,
+    penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="gn", prune_at=10, explore=40,
+    startup_weight="auto", stress=0.01, repair=20,
 )
-OPTIMIZERS = ("adam", "lbfgs")
+OPTIMIZERS = ("adam", "lbfgs", "gn")
+REPAIR_GAP = 1.05  # a stable pick validating more than this x the best's (unstable) starts a repair pass
 EXIT_INFEASIBLE = 3
 
 
@@ -198,9 +199,10 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         stress (tail quantile q of the stress corners, every field of the spec at its q or 1 - q quantile,
         `uncertainty.stress_design`: the selection takes a validated iterate that fails none of them, the
         best it finds, `autotune(stress=)`, and the report gives the starting and tuned gains on them; 0: none),
-        repair (iterations of a second pass when no validated iterate keeps every corner: from the
-        selection, with the corners it fails as constraint realizations, `autotune(scenarios=)`; its
-        gains are taken if they fail fewer corners; 0: no second pass).
+        repair (iterations of a second pass when no validated iterate keeps every corner, or the first
+        that does validates more than REPAIR_GAP x worse than the best: from the best, with the corners
+        it fails as constraint realizations, `autotune(scenarios=)`; its gains are taken if they fail
+        fewer corners, or none and validate better; 0: no second pass).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
@@ -259,7 +261,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                                                      f"{o['require_quantile']:g}" if reqs else "")
         + f"; {' then '.join(f'{k} iterations at {c.duration:g} s' for c, k in stages)}; selection on {n_val} "
         f"validation realizations over {cfg.duration:g} s; " + (f"Adam lr {o['lr']:g} (cosine decay)" if o["optimizer"] == "adam"
-        else f"L-BFGS, first step {o['lr']:g}") + f", {o['restarts']} "
+        else "Gauss-Newton" if o["optimizer"] == "gn" else f"L-BFGS, first step {o['lr']:g}") + f", {o['restarts']} "
         f"restart(s)" + (f" (halved after {o['prune_at']} iterations)" if o["prune_at"] and o["restarts"] > 1 else "")
         + (f" around the best of {o['explore']} CMA-ES generations" if o["explore"] else "")
         + f", {n_dev} device(s)")
@@ -281,23 +283,30 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {time.perf_counter() - t0:.0f} s; best "
         f"validation risk {res.best_val_loss:.4g} at iteration {res.best_iteration} (restart {res.best_restart})")
     repair = None
-    if res.stress_failed and o["repair"]:  # no validated iterate keeps every corner: the failing ones as constraints
+    # no validated iterate keeps every corner, or the first that does validates more than REPAIR_GAP x worse than
+    # the best: from the best, the corners it fails as constraints
+    far = bool(res.stress_skipped) and res.best_val_loss > REPAIR_GAP * res.val_loss_unchecked
+    if (res.stress_failed or far) and o["repair"]:
         from .realizations import Realizations
-        failing = Realizations(*jax.tree.map(lambda a: np.asarray(a)[list(res.stress_failed)], corners))
+        failing = Realizations(*jax.tree.map(lambda a: np.asarray(a)[list(res.unchecked_failed)], corners))
         # under a budget the repair takes what is left of it, and at least a quarter of it
         left = None if o["budget"] is None else max(o["budget"] - (time.perf_counter() - t0), 0.25 * o["budget"])
-        say(f"repair: the selection fails {len(res.stress_failed)} stress corner(s) and no validated iterate keeps "
-            f"them all; {o['repair']} iterations from it with those corners as constraints")
-        fixed = autotune(res.gains, plant, stages[-1][0], stages=((stages[-1][0], o["repair"]),), time_budget=left,
-                         scenarios=failing, **common)
-        kept = len(fixed.stress_failed) < len(res.stress_failed)
-        repair = dict(iterations=int(len(fixed.history.iteration)), stopped=fixed.stopped, scenarios=list(res.stress_failed),
+        why = (f"the selection fails {len(res.stress_failed)} stress corner(s) and no validated iterate keeps them all"
+               if res.stress_failed else f"the first validated iterate that keeps every stress corner validates at "
+               f"{res.best_val_loss:.4g} against the best's {res.val_loss_unchecked:.4g}, which fails "
+               f"{len(res.unchecked_failed)}")
+        say(f"repair: {why}; {o['repair']} iterations from the best with those corners as constraints")
+        fixed = autotune(res.unchecked_gains, plant, stages[-1][0], stages=((stages[-1][0], o["repair"]),),
+                         time_budget=left, scenarios=failing, **common)
+        kept = (len(fixed.stress_failed) < len(res.stress_failed)
+                or (not fixed.stress_failed and not res.stress_failed and fixed.best_val_loss < res.best_val_loss))
+        repair = dict(iterations=int(len(fixed.history.iteration)), stopped=fixed.stopped, scenarios=list(res.unchecked_failed),
                       failed_after=list(fixed.stress_failed), best_iteration=fixed.best_iteration, kept=kept,
                       validation_risk=fixed.best_val_loss, validation_risk_before=res.best_val_loss,
                       scenario_c=max(fixed.val_constraints[len(reqs):]))
         say(f"repair: {repair['iterations']} iterations ({fixed.stopped}); its selection fails {len(fixed.stress_failed)} "
             f"corner(s), validation risk {fixed.best_val_loss:.4g} against {res.best_val_loss:.4g}: "
-            + ("kept" if kept else "not kept (no fewer)"))
+            + ("kept" if kept else "not kept (no fewer, no better)"))
         if kept:  # the selection is the repair's; the history stays the first pass's (the report's "repair")
             m = len(reqs)
             res = res._replace(gains=fixed.gains, best_val_loss=fixed.best_val_loss, stress_skipped=fixed.stress_skipped,
@@ -352,10 +361,14 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
 
 
 def _optimizer(o: dict):
-    """The optax transformation of --optimizer (None: autotune's default, Adam with a cosine decay over the
-    iterations); L-BFGS takes --lr as its first step [z units] and the gradient unclipped."""
+    """The optimizer of --optimizer (None: autotune's default, Adam with a cosine decay over the
+    iterations); L-BFGS takes --lr as its first step [z units] and the gradient unclipped; gn: Gauss-Newton
+    on the residuals (gauss_newton.py; --lr unused)."""
     if o["optimizer"] == "adam":
         return None
+    if o["optimizer"] == "gn":
+        from .gauss_newton import GaussNewton
+        return GaussNewton()
     from .lbfgs import lbfgs
     return lbfgs(first_step=float(o["lr"]))
 
@@ -511,8 +524,9 @@ def stress_lines(report: dict) -> list[str]:
                f"checked failing some: validation risk {s['validation_risk']:.4g} against the best's "
                f"{s['validation_risk_unchecked']:.4g})" if s.get("skipped") else "")
     rp = report.get("repair")
-    repair = [f"repair pass: the first selection failed {len(rp['scenarios'])} corner(s) and no validated iterate kept "
-              f"them all; {rp['iterations']} iterations with those corners as constraints gave gains that fail "
+    repair = [f"repair pass: the best validated iterate failed {len(rp['scenarios'])} corner(s) (and no other kept them "
+              f"all, or none within {REPAIR_GAP:g} x its validation risk); {rp['iterations']} iterations from it with "
+              f"those corners as constraints gave gains that fail "
               f"{len(rp['failed_after'])} (validation risk {rp['validation_risk']:.4g} against {rp['validation_risk_before']:.4g}): "
               + ("selected" if rp["kept"] else "not selected")] if rp else []
     if not a["failed"]:

@@ -140,6 +140,27 @@ def trajectory_terms(traj: Trajectory, u_max, obj: Objective, config: SimConfig)
                  max_abs_dh, diverged)
 
 
+def residual_vectors(traj, u_max, obj: Objective, config: SimConfig) -> tuple:
+    """The loss of `trajectory_terms` as a sum of Euclidean norms, loss = sum_k ||r_k|| (where not
+    diverged): (tracking, chattering, voltage excess, observer excess) residual vectors, each the
+    term's RMS argument scaled by its weight and 1 / sqrt(its length) (the Gauss-Newton tuner's
+    residuals, gauss_newton.py). traj: any object with the (n_periods,) y, r, u, delta_hat."""
+    i0 = obj.window_start(config)
+    e = traj.y - traj.r
+    e_w = e[i0:]
+    if obj.startup_weight > 0 and i0 > 0:  # as trajectory_terms: sqrt(w MS_start + (1 - w) MS_window)
+        w = obj.startup_weight
+        track = jnp.concatenate([math.sqrt(w / i0) * e[:i0], math.sqrt((1 - w) / e_w.size) * e_w])
+    else:
+        track = e_w / math.sqrt(e_w.size)
+    du = jnp.diff(traj.u[i0:])
+    n = traj.u.size
+    over_u = jnp.maximum(jnp.abs(traj.u) - u_max, 0.0)
+    over_dh = jnp.maximum(jnp.abs(traj.delta_hat) - obj.delta_hat_bound, 0.0)
+    return (track / obj.length_scale, obj.w_chatter * du / math.sqrt(du.size),
+            obj.w_voltage * over_u / math.sqrt(n), obj.w_observer * over_dh / math.sqrt(n))
+
+
 def realization_terms(gains, plant, key, config: SimConfig, obj: Objective, checkpoint_every: int = 0) -> Terms:
     """Roll out one realization (scalar plant leaves, one key) and return its `Terms`."""
     traj = rollout(gains, plant, config, key, checkpoint_every=checkpoint_every)

@@ -125,7 +125,7 @@ def _field_types(cls) -> dict:
 
 _CONTROLLER_TYPES = _field_types(ControllerConfig)
 _SHAPE_TYPES = {k: type(v) for k, v in ShapeConfig()._asdict().items()}
-_SIM_TYPES = {k: t for k, t in _field_types(SimConfig).items() if k not in ("controller", "reference")}
+_SIM_TYPES = {k: t for k, t in _field_types(SimConfig).items() if k not in ("controller", "reference", "forward_mode")}
 _REFERENCE_TYPES = _field_types(Reference)
 
 

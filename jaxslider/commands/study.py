@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 from .common import add_setup_args, check_distinct_outputs, check_output
-from ..study import DEFAULT_BUDGET, DEFAULT_REALIZATIONS, DEFAULT_STRUCTURES, STRUCTURES
+from ..study import DEFAULT_BUDGET, DEFAULT_REALIZATIONS, DEFAULT_STRUCTURES, STRUCTURES, STUDY_TUNER
 
 
 def register(sub):
@@ -28,7 +28,7 @@ def register(sub):
     p.add_argument("--budget", type=float, default=DEFAULT_BUDGET, metavar="S",
                    help="tuning wall time per structure [s], compilation included (default %(default)s; 0: no limit, "
                         "--iterations only, deterministic)")
-    p.add_argument("--iterations", type=int, default=d["iterations"], metavar="K",
+    p.add_argument("--iterations", type=int, default=STUDY_TUNER["iterations"], metavar="K",
                    help="tuning iterations per structure at most (default %(default)s)")
     p.add_argument("--train-realizations", type=int, default=d["realizations"], metavar="N",
                    help="training and validation realizations of each tuning (default %(default)s)")

@@ -62,8 +62,9 @@ def register(sub):
                    help="stress corners, every field of the spec at its Q or 1 - Q quantile: the best validated gains "
                         "that fail none are selected, and reported on them (default %(default)s; 0: none)")
     p.add_argument("--repair", type=int, default=d["repair"], metavar="K",
-                   help="when no validated iterate keeps every stress corner: K more iterations from the selection with "
-                        "the corners it fails as constraints (default %(default)s; 0: none)")
+                   help="when no validated iterate keeps every stress corner, or none within 5 %% of the best's validation "
+                        "risk: K more iterations from the best with the corners it fails as constraints (default "
+                        "%(default)s; 0: none)")
     p.add_argument("--devices", default=d["devices"], metavar="N",
                    help="devices to shard realizations over; results do not depend on it (default %(default)s: "
                         "one CPU device per core)")
@@ -88,10 +89,11 @@ def register(sub):
     p.add_argument("--chatter-weight", type=float, default=d["chatter_weight"], metavar="W",
                    help="loss per V of RMS period-to-period change of u, against 1 per um of RMS error (default %(default)s)")
     p.add_argument("--optimizer", choices=OPTIMIZERS, default=d["optimizer"],
-                   help="adam (cosine-decayed rate) or lbfgs (quasi-Newton; tuning/lbfgs.py) (default %(default)s)")
+                   help="adam (cosine-decayed rate), lbfgs (quasi-Newton; tuning/lbfgs.py) or gn (Gauss-Newton on the "
+                        "loss's residuals, forward-mode Jacobians; tuning/gauss_newton.py) (default %(default)s)")
     p.add_argument("--lr", type=float, default=d["lr"], help="Adam learning rate in unconstrained coordinates, "
-                                                              "cosine decay to 3 %%; L-BFGS: its first step "
-                                                              "(default %(default)s)")
+                                                              "cosine decay to 3 %%; L-BFGS: its first step; "
+                                                              "unused by gn (default %(default)s)")
     p.add_argument("--patience", type=int, default=d["patience"],
                    help="stop after this many validations (every --validate-every iterations) without a better validation "
                         "risk (default %(default)s; 0: never)")
