@@ -1,7 +1,7 @@
 """How low can the held-out tail go? Each of the worst held-out plants tuned on its own.
 
     python benchmarks/tail_floor.py --gains gains.json [--compare other.json] [--target M] [--held-out 256]
-                                    [--test-seed 1000] [--worst 8]
+                                    [--test-seed 1000] [--worst 8] [--iterations 40] [--restarts 2] [--explore 0]
 
 For any one gain set g and any plant i, RMS_i(g) >= F_i = min over gains of RMS_i. So the p-th
 quantile over plants of RMS_i(g) is at least the p-th quantile of the floors F_i: a tail target
@@ -17,7 +17,10 @@ estimate on a plant, the estimate is not the floor.
 
 It prints the held-out quantiles of `gains`, the Spearman rank correlation of tracking RMS with
 each sampled field (the study's `sensitivity`), and per worst plant: its RMS under `gains`, its
-own tuned RMS, and the fields where it lies furthest out in the held-out sample (its quantile there).
+own tuned RMS, the RMS under `gains` with the plant's sensor noise level at the spec's median and
+at 0 (the 1 nm quantiser kept; 16 noise sequences, the same for the three levels: how much of the
+plant's RMS its sensor noise makes), and the fields where it lies furthest out in the held-out
+sample (its quantile there).
 """
 from __future__ import annotations
 
@@ -43,6 +46,8 @@ def main(argv=None):
     ap.add_argument("--test-seed", type=int, default=1000)
     ap.add_argument("--worst", type=int, default=8, help="worst held-out plants tuned on their own")
     ap.add_argument("--iterations", type=int, default=40)
+    ap.add_argument("--restarts", type=int, default=2, help="the per-plant tuning's restarts")
+    ap.add_argument("--explore", type=int, default=0, help="the per-plant tuning's CMA-ES generations (default 0: none)")
     ap.add_argument("--chatter-weight", type=float, default=0.0,
                     help="the per-plant tuning's chatter weight (default 0: the floor of the tracking RMS itself)")
     ap.add_argument("--target", type=float, help="p99 target [m] (default 0.7 x the p99 under --gains)")
@@ -73,13 +78,14 @@ def main(argv=None):
 
     sampled = {k: np.asarray(v) for k, v in raw["plants"].items()}
     worst = np.argsort(rms)[::-1][:a.worst]
+    share = noise_share(confs[0], base, spec, sampled, worst, a.test_seed)
     rows = []
     for i in worst:
         values = {k: float(v[i]) for k, v in sampled.items()}
         one = {"doc": f"held-out plant {int(i)} of test seed {a.test_seed}",
                "params": {k: {"dist": "choice", "values": [v]} for k, v in values.items()}}
         rep = tune("realistic", gains=a.gains, spec=one, realizations=4, val_realizations=4, test_realizations=16,
-                   test_seed=a.test_seed + 1 + int(i), explore=0, restarts=2, iterations=a.iterations,
+                   test_seed=a.test_seed + 1 + int(i), explore=a.explore, restarts=a.restarts, iterations=a.iterations,
                    patience=0, repair=0, stress=0, chatter_weight=a.chatter_weight, progress=False,
                    log=lambda s: None)
         held = rep.report["held_out"]
@@ -88,12 +94,15 @@ def main(argv=None):
         quant = {k: float(np.mean(v < v[i]) + 0.5 * np.mean(v == v[i])) for k, v in sampled.items()}
         unlike = sorted(((abs(quant[k] - 0.5), k) for k in values), reverse=True)[:3]
         row = dict(plant=int(i), rms=float(rms[i]), own_before=before, own_after=after, floor=min(before, after),
+                   noise=share[int(i)],
                    compare=None if cmp_rms is None else float(cmp_rms[i]),
                    fields={k: values[k] for _, k in unlike}, quantiles={k: quant[k] for _, k in unlike})
         rows.append(row)
         print(f"plant {int(i):3d}: RMS {rms[i] * 1e9:.3f} nm under the gains (16 fresh noise draws: "
               f"{before * 1e9:.3f}), tuned on its own {after * 1e9:.3f} nm"
-              + ("" if cmp_rms is None else f", under --compare {cmp_rms[i] * 1e9:.3f} nm") + "; "
+              + ("" if cmp_rms is None else f", under --compare {cmp_rms[i] * 1e9:.3f} nm")
+              + f"; the gains with noise_std at the spec's median {share[int(i)]['median'] * 1e9:.3f}, at 0 "
+              f"{share[int(i)]['zero'] * 1e9:.3f} nm; "
               + ", ".join(f"{k} = {values[k]:.3g} (quantile {quant[k]:.2f})" for _, k in unlike), flush=True)
     floors = np.array([r["floor"] for r in rows])
     n_above = int(np.sum(rms > np.quantile(rms, 0.99)))
@@ -109,6 +118,22 @@ def main(argv=None):
         doc = dict(gains=a.gains, held_out=a.held_out, test_seed=a.test_seed, quantiles=q, sensitivity=sens, worst=rows,
                    compare=a.compare, target=bound)
         atomic_write(a.json, lambda f: json.dump(doc, f, indent=1))
+
+
+def noise_share(conf, base, spec, sampled, worst, test_seed, draws=16):
+    """How much of each worst plant's RMS is sensor noise: `conf`'s gains on each plant of `worst`
+    (indices into `sampled`) with noise_std as drawn, at the spec's median and at 0 (the 1 nm
+    quantiser kept), `draws` noise sequences each (the same sequences for the three).
+    Returns {plant: {"drawn", "median", "zero"}}: mean tracking RMS [m] over the draws."""
+    median = float(dict(spec.params)["noise_std"].median)
+    levels = {"drawn": None, "median": median, "zero": 0.0}
+    idx = np.repeat(np.asarray(worst), draws)
+    values = {k: np.concatenate([v[idx] if lv is None or k != "noise_std" else np.full(idx.size, lv)
+                                 for lv in levels.values()]) for k, v in sampled.items()}
+    n = idx.size * len(levels)
+    _, raw = robustness.run_study([conf], base, spec, n, test_seed + 1, n_devices=len(jax.devices()), sampled=values)
+    r = np.asarray(raw["metrics"][conf.name]["tracking_rms"]).reshape(len(levels), len(worst), draws).mean(axis=2)
+    return {int(i): {name: float(r[j, w]) for j, name in enumerate(levels)} for w, i in enumerate(worst)}
 
 
 if __name__ == "__main__":
