@@ -11,8 +11,8 @@ without the residuals' own curvature (the sum of r_j Hess r_j) is (J^T J - grad 
 positive semi-definite, the projection of J^T J orthogonal to r, over f. J = dr/dz comes from forward
 mode, one pass with d tangents (d free gains, 13 for tune's defaults; the plant's RK4 stages traced
 by `SimConfig.forward_mode`, since their reverse-mode rule is a custom_vjp). At tune's 0.5 s horizon
-that pass costs ~3.9 forward passes, less than the reverse-mode gradient's ~4.4, and it gives the
-curvature with the gradient (`benchmarks/gauss_newton.py`).
+that pass costs ~2.4 forward passes, less than the reverse-mode gradient's ~3.3, and it gives the
+curvature with the gradient (`benchmarks/gauss_newton.py`, docs/tuning.md).
 
 Over the batch (autotune's `_update_gn`): the risk's weights w_i (risk.py, fixed by the order of the
 losses) give g = sum w_i grad L_i and H = sum w_i H_i; a requirement's augmented-Lagrangian term
