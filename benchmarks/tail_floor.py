@@ -1,7 +1,8 @@
 """How low can the held-out tail go? Each of the worst held-out plants tuned on its own.
 
     python benchmarks/tail_floor.py --gains gains.json [--compare other.json] [--target M] [--held-out 256]
-                                    [--test-seed 1000] [--worst 8] [--iterations 40] [--restarts 2] [--explore 0]
+                                    [--test-seed 1000] [--worst 8 | --sample N [--mean-target M]]
+                                    [--iterations 40] [--restarts 2] [--explore 0] [--optimizer gn]
 
 For any one gain set g and any plant i, RMS_i(g) >= F_i = min over gains of RMS_i. So the p-th
 quantile over plants of RMS_i(g) is at least the p-th quantile of the floors F_i: a tail target
@@ -21,6 +22,13 @@ own tuned RMS, the RMS under `gains` with the plant's sensor noise level at the 
 at 0 (the 1 nm quantiser kept; 16 noise sequences, the same for the three levels: how much of the
 plant's RMS its sensor noise makes), and the fields where it lies furthest out in the held-out
 sample (its quantile there).
+
+`--sample N` asks the same of the mean: the mean over plants of RMS_i(g) is at least the mean of the
+floors F_i, so N plants drawn at random from the held-out set (not the worst; seeded by the test
+seed) are each tuned on their own, and the mean of their floor estimates (with its standard error
+over the sample) is set against `--mean-target` (e.g. 0.67 x a CMA-ES run's held-out mean) and the
+mean of `gains` on the same plants. Upper estimates again: it can show a mean target out of reach
+only as evidence, where per-plant tuning cannot reach it either.
 """
 from __future__ import annotations
 
@@ -44,10 +52,14 @@ def main(argv=None):
     ap.add_argument("--compare", help="another gains file, evaluated on the same held-out plants")
     ap.add_argument("--held-out", type=int, default=256)
     ap.add_argument("--test-seed", type=int, default=1000)
-    ap.add_argument("--worst", type=int, default=8, help="worst held-out plants tuned on their own")
+    pick = ap.add_mutually_exclusive_group()
+    pick.add_argument("--worst", type=int, default=8, help="worst held-out plants tuned on their own")
+    pick.add_argument("--sample", type=int, help="instead, this many held-out plants drawn at random (the mean's floor)")
+    ap.add_argument("--mean-target", type=float, help="with --sample: a held-out mean target [m]")
     ap.add_argument("--iterations", type=int, default=40)
     ap.add_argument("--restarts", type=int, default=2, help="the per-plant tuning's restarts")
     ap.add_argument("--explore", type=int, default=0, help="the per-plant tuning's CMA-ES generations (default 0: none)")
+    ap.add_argument("--optimizer", default="gn", help="the per-plant tuning's optimiser (default gn, tune's)")
     ap.add_argument("--chatter-weight", type=float, default=0.0,
                     help="the per-plant tuning's chatter weight (default 0: the floor of the tracking RMS itself)")
     ap.add_argument("--target", type=float, help="p99 target [m] (default 0.7 x the p99 under --gains)")
@@ -77,7 +89,10 @@ def main(argv=None):
           + ", ".join(f"{k} {v:+.2f}" for _, k, v in ranked[:6]))
 
     sampled = {k: np.asarray(v) for k, v in raw["plants"].items()}
-    worst = np.argsort(rms)[::-1][:a.worst]
+    if a.sample:
+        worst = np.sort(np.random.default_rng(a.test_seed).choice(a.held_out, size=a.sample, replace=False))
+    else:
+        worst = np.argsort(rms)[::-1][:a.worst]
     share = noise_share(confs[0], base, spec, sampled, worst, a.test_seed)
     rows = []
     for i in worst:
@@ -86,7 +101,7 @@ def main(argv=None):
                "params": {k: {"dist": "choice", "values": [v]} for k, v in values.items()}}
         rep = tune("realistic", gains=a.gains, spec=one, realizations=4, val_realizations=4, test_realizations=16,
                    test_seed=a.test_seed + 1 + int(i), explore=a.explore, restarts=a.restarts, iterations=a.iterations,
-                   patience=0, repair=0, stress=0, chatter_weight=a.chatter_weight, progress=False,
+                   optimizer=a.optimizer, patience=0, repair=0, stress=0, chatter_weight=a.chatter_weight, progress=False,
                    log=lambda s: None)
         held = rep.report["held_out"]
         before = held["before"]["tracking_rms"]["mean"]
@@ -105,18 +120,30 @@ def main(argv=None):
               f"{share[int(i)]['zero'] * 1e9:.3f} nm; "
               + ", ".join(f"{k} = {values[k]:.3g} (quantile {quant[k]:.2f})" for _, k in unlike), flush=True)
     floors = np.array([r["floor"] for r in rows])
+    summary = {}
+    if a.sample:
+        under, se = float(np.mean(rms[worst])), float(np.std(floors, ddof=1) / np.sqrt(floors.size))
+        summary = dict(sample_mean_under_gains=under, mean_floor_estimate=float(np.mean(floors)), standard_error=se,
+                       mean_target=a.mean_target)
+        print(f"{floors.size} random plants: mean RMS under the gains {under * 1e9:.3f} nm, mean of the floor "
+              f"estimates {np.mean(floors) * 1e9:.3f} +- {se * 1e9:.3f} nm (standard error over the sample)"
+              + ("" if a.mean_target is None else
+                 f"; mean target {a.mean_target * 1e9:.3f} nm: {np.mean(floors > a.mean_target):.2f} of the plants' "
+                 f"estimates lie above it"))
     n_above = int(np.sum(rms > np.quantile(rms, 0.99)))
     bound = 0.7 * q["p99"] if a.target is None else a.target
-    print(f"p99 target {bound * 1e9:.3f} nm: {int(np.sum(floors > bound))} of the {len(rows)} worst plants have a "
-          f"floor estimate above it ({n_above} of {a.held_out} may lie above a p99)")
+    if not a.sample:
+        print(f"p99 target {bound * 1e9:.3f} nm: {int(np.sum(floors > bound))} of the {len(rows)} worst plants have a "
+              f"floor estimate above it ({n_above} of {a.held_out} may lie above a p99)")
     if cmp_rms is not None:
         beaten = sum(r["compare"] < r["floor"] for r in rows)
-        print(f"--compare: p99 {np.quantile(cmp_rms, 0.99) * 1e9:.3f} nm; below the floor estimate on {beaten} of "
+        print(f"--compare: mean {np.mean(cmp_rms) * 1e9:.3f} nm (on the picked plants {np.mean(cmp_rms[worst]) * 1e9:.3f}), "
+              f"p99 {np.quantile(cmp_rms, 0.99) * 1e9:.3f} nm; below the floor estimate on {beaten} of "
               f"the {len(rows)} plants (there the estimate is not the floor)")
     print(f"({time.perf_counter() - t0:.0f} s)")
     if a.json:
         doc = dict(gains=a.gains, held_out=a.held_out, test_seed=a.test_seed, quantiles=q, sensitivity=sens, worst=rows,
-                   compare=a.compare, target=bound)
+                   compare=a.compare, target=bound, picked="sample" if a.sample else "worst", **summary)
         atomic_write(a.json, lambda f: json.dump(doc, f, indent=1))
 
 

@@ -4,9 +4,14 @@ with a Kernel LMS uncertainty observer (MDPI 2024, "Perfect Tracking Control of 
 Float64 is enabled on import: positions are ~1e-3 m and errors ~1e-8 m. XLA:CPU is asked to
 compile each simulation loop as one function (`xla_flags`: ~3x faster rollouts).
 """
-from .xla_flags import apply_small_loop_threshold
+import warnings
 
-apply_small_loop_threshold()
+from .xla_flags import apply_small_loop_threshold, jax_started
+
+if apply_small_loop_threshold() and jax_started():
+    warnings.warn("jaxslider: JAX started before `import jaxslider`, so XLA never read its loop option "
+                  "(jaxslider/xla_flags.py) and rollouts run ~3x slower in this process; import jaxslider "
+                  "(or tuning) before any JAX work, e.g. restart the notebook kernel", stacklevel=2)
 
 import jax  # noqa: E402
 

@@ -11,8 +11,8 @@ multiply-adds across what were kernel boundaries).
 The option can only be given through XLA_FLAGS, which XLA reads once, when the first computation
 is compiled; so this module appends it there at import. It does nothing if XLA_FLAGS already
 names ``xla_backend_extra_options`` (a user's own choice wins; the value would have to be merged
-into theirs) or if ``JAXSLIDER_SMALL_LOOPS=0``; and it cannot act if JAX has compiled something
-before jaxslider was imported.
+into theirs) or if ``JAXSLIDER_SMALL_LOOPS=0``; and it cannot act if JAX has started (made its
+backends) before jaxslider was imported: then `import jaxslider` warns (`jax_started`).
 """
 from __future__ import annotations
 
@@ -34,3 +34,13 @@ def apply_small_loop_threshold(environ=os.environ) -> bool:
         return False
     environ["XLA_FLAGS"] = f"{flags} --xla_backend_extra_options={OPTION}".strip()
     return True
+
+
+def jax_started() -> bool:
+    """True if JAX has made its backends already (so XLA has read XLA_FLAGS); False if it has not, or
+    if this JAX does not say (the check uses JAX's internal `backends_are_initialized`)."""
+    try:
+        from jax._src import xla_bridge
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):
+        return False
