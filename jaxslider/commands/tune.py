@@ -1,7 +1,7 @@
 """`jaxslider tune`: gradient-based tuning of the gains on uncertainty realizations (tuning.job.tune).
 
     jaxslider tune --out gains.json                                  # realistic preset, default budget
-    jaxslider tune --risk cvar:0.9 --out g.json --plot history.png   # the tail, not the mean
+    jaxslider tune --risk cvar:0.9 --out g.json --plot history.png   # the training tail, not the mean
     jaxslider tune --require 'max_error<=80e-9' --require 'max_voltage<=10' --out g.json   # quote: < is the shell's
     jaxslider tune --resume gains.json.ckpt --out gains.json         # continue an interrupted run
 
@@ -40,7 +40,8 @@ def register(sub):
                    help="held-out realizations of the final report (default %(default)s; 0: none)")
     p.add_argument("--test-seed", type=int, metavar="N", help="seed of the held-out sample, as robustness --seed (default: --seed)")
     p.add_argument("--risk", default=d["risk"], metavar="mean|cvar:ALPHA|worst",
-                   help="risk over realizations that is minimised (default %(default)s)")
+                   help="risk over realizations that is minimised (default %(default)s; measured: cvar:0.9 on the "
+                        "default 16 realizations did not tighten the held-out tail on 3 of 4 runs, docs/tuning.md)")
     p.add_argument("--require", action="append", default=[], metavar="NAME<=BOUND",
                    help="requirement per realization: rms, max_error [m], max_voltage [V], chatter [V]; repeatable")
     p.add_argument("--require-quantile", type=float, default=d["require_quantile"], metavar="Q",
