@@ -178,13 +178,15 @@ def test_held_out_rms_after_settling_is_the_rms_of_each_rollout_after_the_window
     test = study_set(spec, plant, 4, n)
     c2 = dataclasses.replace(cfg, max_delay=max(cfg.max_delay, int(np.max(np.asarray(test.plants.delay)))))
     i0 = math.ceil(obj.settle / cfg.controller.dt - 1e-9)
-    want = []
+    want, chatter = [], []
     for i in range(n):
         p = jax.tree.map(lambda a: a[i], test.plants)
         tr = rollout(gains, p, c2, test.keys[i])
         e = np.asarray(tr.y) - np.asarray(tr.r)
         want.append(np.sqrt(np.mean(e[i0:] ** 2)))
+        chatter.append(np.sqrt(np.mean(np.diff(np.asarray(tr.u)[i0:]) ** 2)))  # the report's chatter line
     np.testing.assert_allclose(terms.rms_error, want, rtol=1e-9)
+    np.testing.assert_allclose(terms.chatter, chatter, rtol=1e-9)
     st = settled_rms_stats(terms)
     assert st["mean"] == pytest.approx(np.mean(want), rel=1e-9) and st["max"] == pytest.approx(max(want), rel=1e-9)
 
@@ -387,6 +389,7 @@ def test_tune_command_writes_gains_plot_and_resumes(tmp_path, capsys):
     text = capsys.readouterr().out
     assert rc == 0
     assert "held out: 2 realizations" in text and "\nbefore " in text and "\nafter " in text, text
+    assert "after   chatter (RMS of u_k - u_k-1 after 0.005 s)" in text and "weight 0.1 per V" in text, text
     gf = read_gains_file(out)
     assert gf.provenance["preset"] == "realistic" and len(gf.provenance["tuning_losses"]) == 2
     for name in ("Delta_bar", "omega_f", "eta_gamma"):  # frozen by default

@@ -425,7 +425,9 @@ def _held_out(gains0, gains, plant, cfg, spec, sampling, test_seed, n, n_dev, ob
                                                          n_dev, obj)))
     for name, t in terms.items():
         out[name]["tracking_rms_settled"] = settled_rms_stats(t)
-    out["settle_s"] = obj.settle
+        out[name]["chatter"] = robustness.stats(t.chatter)  # [V], the loss's second term
+        out[name]["loss_mean"] = float(np.mean(t.loss))
+    out["settle_s"], out["chatter_weight"] = obj.settle, obj.w_chatter
     if reqs:
         for r in reqs:
             out["requirements"][str(r)] = {}
@@ -460,6 +462,13 @@ def format_report(rep: TuneReport) -> str:
                 lines.append(f"{name:<8}RMS after the {held['settle_s']:g} s settling window (the loss's): mean / p95 / "
                              f"p99 / max " + " / ".join("-" if t[k] is None else f"{t[k]:.3e}"
                                                        for k in ("mean", "p95", "p99", "max")) + " m")
+        for name in ("before", "after"):
+            c, loss = held[name].get("chatter"), held[name].get("loss_mean")
+            if c and c["mean"] is not None and loss is not None:
+                part = held["chatter_weight"] * c["mean"]
+                lines.append(f"{name:<8}chatter (RMS of u_k - u_k-1 after {held['settle_s']:g} s): mean / p99 "
+                             f"{c['mean']:.3e} / {c['p99']:.3e} V; mean loss {loss:.4g}, of which chatter "
+                             f"{part:.4g} ({part / loss:.0%}, weight {held['chatter_weight']:g} per V)")
     lines += held_out_warnings(r) + stress_lines(r)
     for q in r["requirements"]:
         met = "met" if q["met"] else "NOT met"
