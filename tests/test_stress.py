@@ -122,3 +122,58 @@ def test_the_selection_takes_the_best_ranked_iterate_it_finds_that_fails_no_corn
     runs.clear()
     pick, rank = _stress_pick(entries[-3:], gains_of, failures(lambda k: k == 0))  # k = 0, 1, 2
     assert pick[2] == 1 and runs == [[0], [1, 2]]
+
+
+def test_the_boundary_search_takes_the_best_validating_chord_point_that_keeps_every_corner():
+    """`job.boundary_search` against plain rollouts: the chord's gains by hand (geometric in each gain),
+    each point's corner max |u| and validation loss from `loop.rollout` and `objective.trajectory_terms`,
+    and a driver limit on the corners set between the points' values, so that some points fail."""
+    import dataclasses
+    import math
+    from types import SimpleNamespace
+
+    import jax
+
+    from jaxslider.loop import rollout
+    from tuning.job import boundary_search
+    from tuning.objective import Objective, trajectory_terms
+    from tuning.realizations import VALIDATION, max_delay, realization_set
+    from tuning.risk import parse_risk
+    gains, plant, cfg = get_preset("realistic")
+    cfg = dataclasses.replace(cfg, duration=0.03)
+    obj, spec = Objective(settle=0.005), uncertainty.default_spec("realistic")
+    target = gains._replace(K1=gains.K1 * 3.0, G1=gains.G1 * 0.5, sigma=gains.sigma * 2.0)
+    val = realization_set(spec, plant, 0, 2, VALIDATION)
+    corners = jax.tree.map(lambda a: a[:2], stress_set(spec, plant, 0, 0.01))
+    c2 = dataclasses.replace(cfg, max_delay=max(cfg.max_delay, max_delay(val), max_delay(corners)))
+    ts = [0.25, 0.5, 0.75, 1.0]
+    point = lambda t: gains._replace(**{k: float(getattr(gains, k)) ** (1 - t) * float(getattr(target, k)) ** t
+                                        for k in gains._fields})
+
+    def terms(g, real):
+        out = []
+        for i in range(2):
+            p = jax.tree.map(lambda a: a[i], real.plants)
+            out.append(trajectory_terms(rollout(g, p, c2, real.keys[i]), p.u_max, obj, c2))
+        return out
+    loss = {t: float(np.mean([x.loss for x in terms(point(t), val)])) for t in [0.0] + ts}
+    max_u = {t: max(float(x.max_abs_u) for x in terms(point(t), corners)) for t in ts}
+    best_t = min(ts, key=loss.get)
+    # the median: some points fail; just below the least-loss point's max |u|: that one fails too
+    for limit in (float(np.median(list(max_u.values()))), max_u[best_t] * (1 - 1e-9)):
+        lim = corners._replace(plants=corners.plants._replace(u_max=np.full(2, limit)))
+        res = SimpleNamespace(gains=gains, best_val_loss=loss[0.0], val_constraints=())
+        b = boundary_search(res, target, 2, 4, cfg, val, lim, 1, obj, parse_risk("mean"), (), 0.99)
+        assert [p["t"] for p in b["points"]] == ts
+        for p in b["points"]:
+            assert p["validation_risk"] == pytest.approx(loss[p["t"]], rel=1e-9)
+            assert (p["corners_failed"] > 0) == (max_u[p["t"]] > limit)
+        kept = [t for t in ts if max_u[t] <= limit and loss[t] < loss[0.0]]
+        assert b["kept"] == bool(kept) and b["validation_risk_before"] == loss[0.0]
+        assert best_t not in kept or limit > max_u[best_t]
+        if kept:
+            best = min(kept, key=loss.get)
+            assert b["t"] == best and b["validation_risk"] == pytest.approx(loss[best], rel=1e-9)
+            assert math.isclose(float(b["gains"].K1), float(gains.K1) * 3.0 ** best, rel_tol=1e-12)
+        else:
+            assert b["t"] is None and "gains" not in b

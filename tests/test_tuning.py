@@ -360,6 +360,7 @@ def test_tuner_refuses_bad_settings(small_problem):
     (["--risk-start", "1"], r"--risk-start = 1.0 must be in \[0, 1\)"),
     (["--prune-at", "-1"], r"--prune-at = -1 must be an integer >= 0"),
     (["--explore", "-1"], r"--explore = -1 must be an integer >= 0"),
+    (["--boundary", "-1"], r"--boundary = -1 must be an integer >= 0"),
     (["--repair", "-1"], r"--repair = -1 must be an integer >= 0"),
     (["--startup-weight", "1.5"], r"--startup-weight = 1.5 must be 'auto' or a number in \[0, 1\]"),
     (["--startup-weight", "nan"], r"--startup-weight = nan must be 'auto' or a number in \[0, 1\]"),

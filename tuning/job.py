@@ -33,7 +33,7 @@ DEFAULTS = dict(
     risk="mean", require=(), require_quantile=0.99, restarts=4, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
     penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="gn", prune_at=10, explore=40,
-    startup_weight="auto", stress=0.01, repair=20,
+    startup_weight="auto", stress=0.01, repair=20, boundary=0,
 )
 OPTIMIZERS = ("adam", "lbfgs", "gn")
 REPAIR_GAP = 1.05  # a stable pick validating more than this x the best's (unstable) starts a repair pass
@@ -202,7 +202,9 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         repair (iterations of a second pass when no validated iterate keeps every corner, or the first
         that does validates more than REPAIR_GAP x worse than the best: from the best, with the corners
         it fails as constraint realizations, `autotune(scenarios=)`; its gains are taken if they fail
-        fewer corners, or none and validate better; 0: no second pass).
+        fewer corners, or none and validate better; 0: no second pass), boundary (N points on the line
+        from the selection toward the best validated iterate when that one fails a corner, the best
+        that keeps every corner and validates lower selected, `boundary_search`; 0: none).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
@@ -283,6 +285,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {time.perf_counter() - t0:.0f} s; best "
         f"validation risk {res.best_val_loss:.4g} at iteration {res.best_iteration} (restart {res.best_restart})")
     repair = None
+    target, target_failed = res.unchecked_gains, res.unchecked_failed  # the first pass's best, before the corners
     # no validated iterate keeps every corner, or the first that does validates more than REPAIR_GAP x worse than
     # the best: from the best, the corners it fails as constraints
     far = bool(res.stress_skipped) and res.best_val_loss > REPAIR_GAP * res.val_loss_unchecked
@@ -313,6 +316,16 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                                val_loss_unchecked=fixed.val_loss_unchecked, stress_failed=fixed.stress_failed,
                                val_constraints=fixed.val_constraints[:m], multipliers=fixed.multipliers[:m],
                                feasible=all(c <= 0 for c in fixed.val_constraints[:m]))
+    boundary = None
+    if o["boundary"] and corners is not None and target_failed and not res.stress_failed:
+        boundary = boundary_search(res, target, len(target_failed), o["boundary"], cfg, val, corners, n_dev, obj, risk,
+                                   reqs, o["require_quantile"])
+        say(boundary_line(boundary))
+        if boundary["kept"]:
+            c = tuple(boundary["validation_c"])
+            res = res._replace(gains=boundary.pop("gains"), best_val_loss=boundary["validation_risk"], val_constraints=c,
+                               feasible=all(cj <= 0 for cj in c))
+        boundary.pop("gains", None)
     t_tune = time.perf_counter() - t0
 
     t1 = time.perf_counter()
@@ -345,7 +358,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                                                                          if k != "trace"},
                               validation_diverged=int(h.val_diverged[res.best_iteration]) if res.best_iteration >= 0
                               else n_val),
-                  held_out=held, stress=stress, repair=repair, requirements=requirements, evaluation_seconds=t_eval,
+                  held_out=held, stress=stress, repair=repair, boundary=boundary, requirements=requirements, evaluation_seconds=t_eval,
                   gains={"before": _floats(gains0), "after": _floats(res.gains)})
     note = (f"jaxslider tune ({where}): risk {risk}, {len(h.iteration)} iterations ({res.stopped}), best on validation at "
             f"{res.best_iteration}; {n_train} training / {n_val} validation realizations, horizon {o['horizon']:g} s; "
@@ -358,6 +371,45 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                   "tuning_losses": [float(x) for x in h.train_loss if math.isfinite(x)]}
     out = TuneReport(res.gains, cfg, res, report, "", provenance)
     return out._replace(text=format_report(out))
+
+
+def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev, obj, risk, reqs, q) -> dict:
+    """The selection's gains S keep every stress corner; the best validated iterate T (`target`) fails
+    some. On the chord g(t) = S^(1-t) T^t (per gain: geometric where both are > 0, else linear), t = 1/n
+    ... 1, the point of least validation risk that keeps every corner (within u_max, not diverged)
+    and every requirement S meets on validation, if it validates below S (docs/tuning.md, "The
+    boundary search"). Returns the report's dict (t None where no point is kept; "gains" while kept)."""
+    import jax.numpy as jnp
+    from .risk import risk_value
+    S = res.gains
+    mix = lambda a, b, t: (a if a == b else math.exp((1 - t) * math.log(a) + t * math.log(b)) if a > 0 and b > 0
+                           else (1 - t) * a + t * b)
+    ts = np.arange(1, n + 1) / n
+    pts = [type(S)(**{k: jnp.asarray(mix(float(getattr(S, k)), float(getattr(target, k)), t), jnp.float64)
+                      for k in S._fields}) for t in ts]
+    u_max = np.asarray(corners.plants.u_max)
+    best = dict(t=None, validation_risk=float(res.best_val_loss), validation_c=list(res.val_constraints[:len(reqs)]))
+    points = []
+    for t, g, v, c in zip(ts, pts, _terms_on(pts, cfg, val, n_dev, obj), _terms_on(pts, cfg, corners, n_dev, obj)):
+        failed = int(np.sum(np.asarray(c.diverged) | ~(np.asarray(c.max_abs_u) <= u_max)))
+        f = float(risk_value(jnp.asarray(v.loss), risk))
+        cs = [math.log(max(float(np.quantile(getattr(v, r.field), q)), 1e-300) / r.bound) for r in reqs]  # risk.py's c
+        ok = (failed == 0 and not np.any(v.diverged)
+              and all(cj <= 0 for cj, c0 in zip(cs, res.val_constraints) if c0 <= 0))
+        points.append(dict(t=float(t), validation_risk=f, corners_failed=failed))
+        if ok and f < best["validation_risk"]:
+            best = dict(t=float(t), validation_risk=f, validation_c=cs, gains=g)
+    return dict(points=points, target_failed=n_failed, validation_risk_before=float(res.best_val_loss),
+                kept=best["t"] is not None, **best)
+
+
+def boundary_line(b: dict) -> str:
+    """The report's line for a boundary search (`boundary_search`)."""
+    return (f"boundary search: {len(b['points'])} points on the line from the selection toward the best validated "
+            f"iterate (which fails {b['target_failed']} corner(s)): "
+            + (f"t = {b['t']:.3g} keeps every corner and validates at {b['validation_risk']:.4g} against "
+               f"{b['validation_risk_before']:.4g}: selected" if b["kept"] else
+               "none keeps every corner and validates better: the selection stands"))
 
 
 def _optimizer(o: dict):
@@ -538,6 +590,8 @@ def stress_lines(report: dict) -> list[str]:
               f"those corners as constraints gave gains that fail "
               f"{len(rp['failed_after'])} (validation risk {rp['validation_risk']:.4g} against {rp['validation_risk_before']:.4g}): "
               + ("selected" if rp["kept"] else "not selected")] if rp else []
+    if report.get("boundary"):
+        repair.append(boundary_line(report["boundary"]))
     if not a["failed"]:
         return [f"{head}: the tuned gains keep all within u_max{skipped}, worst tracking RMS {a['worst_rms']:.3e} m; "
                 f"{before}"] + repair
@@ -593,7 +647,7 @@ def check_options(o: dict) -> None:
             raise ValueError(f"--{name.replace('_', '-')} = {v!r} must be an integer >= {low}")
     for name, low in (("realizations", 1), ("test_realizations", 0), ("iterations", 1), ("patience", 0),
                       ("final_iterations", 0), ("restarts", 1), ("block", 0), ("validate_every", 1),
-                      ("prune_at", 0), ("explore", 0), ("repair", 0)):
+                      ("prune_at", 0), ("explore", 0), ("repair", 0), ("boundary", 0)):
         integer(name, low)
     if o["val_realizations"] is not None:
         integer("val_realizations", 1)

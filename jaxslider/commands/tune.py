@@ -66,6 +66,9 @@ def register(sub):
                    help="when no validated iterate keeps every stress corner, or none within 5 %% of the best's validation "
                         "risk: K more iterations from the best with the corners it fails as constraints (default "
                         "%(default)s; 0: none)")
+    p.add_argument("--boundary", type=int, default=d["boundary"], metavar="N",
+                   help="when the best validated iterate fails a stress corner: N points on the line from the selection "
+                        "toward it, the best-validating one that keeps every corner selected (default %(default)s; 0: none)")
     p.add_argument("--devices", default=d["devices"], metavar="N",
                    help="devices to shard realizations over; results do not depend on it (default %(default)s: "
                         "one CPU device per core)")
@@ -143,7 +146,7 @@ def run(args) -> int:
                    grad_quantizer=args.grad_quantizer, validate_every=args.validate_every, penalty=args.penalty,
                    require_start=args.require_start, risk_start=args.risk_start,
                    prune_at=args.prune_at, explore=args.explore, startup_weight=args.startup_weight,
-                   stress=args.stress, repair=args.repair)
+                   stress=args.stress, repair=args.repair, boundary=args.boundary)
     from tuning.job import check_freeze, check_options
     check_freeze(freeze)
     from tuning.risk import parse_requirement, parse_risk
