@@ -282,8 +282,11 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                    risk_from=int(o["risk_start"] * o["iterations"]), prune_at=o["prune_at"], explore=o["explore"],
                    **common)
     h = res.history
-    say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {time.perf_counter() - t0:.0f} s; best "
-        f"validation risk {res.best_val_loss:.4g} at iteration {res.best_iteration} (restart {res.best_restart})")
+    say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {time.perf_counter() - t0:.0f} s; "
+        + ("selected (the best validated that keeps every stress corner): " if res.stress_skipped else "best ")
+        + f"validation risk {res.best_val_loss:.4g} at iteration {res.best_iteration} (restart {res.best_restart})"
+        + (f"; the best validated, {res.val_loss_unchecked:.4g}, fails {len(res.unchecked_failed)} corner(s)"
+           if res.stress_skipped else ""))
     repair = None
     target, target_failed = res.unchecked_gains, res.unchecked_failed  # the first pass's best, before the corners
     # no validated iterate keeps every corner, or the first that does validates more than REPAIR_GAP x worse than
