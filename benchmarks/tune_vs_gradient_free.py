@@ -6,6 +6,7 @@ the same wall-clock budget, on the same loss and realizations, held-out results 
     python benchmarks/tune_vs_gradient_free.py --budget 120 --tuners gradient,cma --json out.json
     python benchmarks/tune_vs_gradient_free.py --tuners gradient,hybrid,cma --settle 0   # loss over the whole run
     python benchmarks/tune_vs_gradient_free.py --tuners gradient,hybrid,cma --startup-weight 0  # start-up not seen
+    python benchmarks/tune_vs_gradient_free.py --tuners hybrid,cma --chatter-weight 0.02 --boundary 10  # another loss
     pip install -e '.[bench]'                                          # optuna (cma is a dependency)
 
 The problem is the one `jaxslider tune` solves with its defaults (`tuning.tune`, preset realistic,
@@ -16,8 +17,8 @@ seed, N, TRAIN)`, N = `tuning.job.DEFAULTS['realizations']`, 16), quantiser repl
 (`autotune.make_transforms`), the start at the preset's gains (Table 1).
 
 Tuners:
-    gradient  `tuning.tune(..., explore=0)`: the gradient alone, otherwise tune's defaults (L-BFGS,
-              4 restarts, 80 iterations, patience 20), no held-out evaluation of its own (test_realizations=0)
+    gradient  `tuning.tune(..., explore=0)`: the gradient alone, otherwise tune's defaults (Gauss-Newton,
+              4 restarts, 30 iterations, patience 20), no held-out evaluation of its own (test_realizations=0)
     hybrid    `tuning.tune(...)`: its default 40 generations of CMA-ES (tuning/explore.py, as the cma tuner
               below, on the same training loss), then the gradient tuner with its defaults from the
               best point found, inside the same budget (`--explore G` sets the generations)
@@ -249,7 +250,7 @@ def run_gradient(s: dict, budget, explore: int = 0) -> dict:
                horizon=s["horizon"], settle=s["settle"], chatter_weight=s["chatter_weight"], test_realizations=0,
                startup_weight=s.get("startup_weight", 0.0),
                devices=s["devices"], budget=None if budget is None else float(budget), explore=explore, progress=False,
-               stress=s.get("stress", 0), log=log)
+               stress=s.get("stress", 0), boundary=s.get("boundary", 0), log=log)
     h, rep = res.result.history, res.report
     n_it = int(len(h.iteration))
     # a gradient (and a validation) per running restart and iteration: NaN marks a pruned restart
@@ -603,6 +604,10 @@ def parse_args(argv):
     p.add_argument("--settle", type=float, default=None, metavar="S",
                    help="the loss's settling window [s] for every tuner (default tune's 0.05; 0: the whole run, "
                         "as the held-out tracking RMS)")
+    p.add_argument("--chatter-weight", type=float, default=None, metavar="W",
+                   help="the loss's chatter weight [per V] for every tuner (default tune's 0.1)")
+    p.add_argument("--boundary", type=int, default=0, metavar="N",
+                   help="the gradient tuner's --boundary (tune's boundary search; default 0: none, tune's default)")
     p.add_argument("--stress", type=float, default=None, metavar="Q",
                    help="stress corners of every tuner's selection, as tune --stress (default: tune's, 0.01; 0: none)")
     p.add_argument("--tuner-seed", type=int, default=None, metavar="K",
@@ -658,7 +663,8 @@ def parse_args(argv):
     d = tune_defaults()
     pick = lambda k: d[k] if base[k] is None else base[k]
     a.settings = dict(duration=base["duration"], horizon=pick("horizon"), realizations=pick("realizations"),
-                      settle=pick("settle") if a.settle is None else a.settle, chatter_weight=pick("chatter_weight"),
+                      settle=pick("settle") if a.settle is None else a.settle, chatter_weight=pick("chatter_weight") if a.chatter_weight is None else a.chatter_weight,
+                      boundary=a.boundary,
                       startup_weight=d.get("startup_weight", 0.0) if a.startup_weight is None else a.startup_weight, seed=a.seed,
                       test_seed=a.test_seed, held_out=held, devices=a.devices, quick=a.quick,
                       explore=pick("explore") if a.explore is None else a.explore,
