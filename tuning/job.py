@@ -366,6 +366,10 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     note = (f"jaxslider tune ({where}): risk {risk}, {len(h.iteration)} iterations ({res.stopped}), best on validation at "
             f"{res.best_iteration}; {n_train} training / {n_val} validation realizations, horizon {o['horizon']:g} s; "
             f"frozen: {', '.join(freeze) or 'none'}")
+    if repair and repair["kept"]:
+        note += f"; repair pass kept (its iteration {repair['best_iteration']})"
+    if boundary and boundary["kept"]:
+        note += f"; boundary search: t = {boundary['t']:.3g} of the way to the best validated iterate"
     if held:
         a = held["after"]["tracking_rms"]
         note += (f"; held-out tracking RMS mean {a['mean']:.3e} m, p95 {a['p95']:.3e} m over {n_test} realizations "
