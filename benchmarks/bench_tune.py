@@ -51,13 +51,15 @@ def row(label: str, r: dict, which: str = "after") -> str:
     h = r["held_out"][which]
     t = h["tracking_rms"]
     tu = r["tuning"]
-    return (f"| {label} | {tu['seconds']:.0f} | {tu['iterations']} ({tu['stopped']}) | {t['mean'] * NM:.1f} | "
+    run = (f"{tu['seconds']:.0f} | {r['wall_s']:.0f} | {tu['iterations']} ({tu['stopped']})" if which == "after"
+           else "– | – | –")  # the start's row: its held-out figures only
+    return (f"| {label} | {run} | {t['mean'] * NM:.1f} | "
             f"{t['p95'] * NM:.1f} | {t['p99'] * NM:.1f} | {t['max'] * NM:.1f} | {h['max_abs_error']['p99'] * NM:.0f} | "
             f"{h['max_abs_voltage']['max']:.2f} | {h['n_diverged']} |")
 
 
-HEAD = ("| run | tuning [s] | iterations | RMS mean [nm] | p95 | p99 | max | max\\|e\\| p99 [nm] | max\\|u\\| [V] | "
-        "diverged |\n|---|---|---|---|---|---|---|---|---|---|")
+HEAD = ("| run | tuning [s] | whole command [s] | iterations | RMS mean [nm] | p95 | p99 | max | max\\|e\\| p99 [nm] | "
+        "max\\|u\\| [V] | diverged |\n|---|---|---|---|---|---|---|---|---|---|---|")
 
 
 def case_devices(a, work):

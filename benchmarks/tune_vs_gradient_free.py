@@ -606,8 +606,8 @@ def parse_args(argv):
                         "as the held-out tracking RMS)")
     p.add_argument("--chatter-weight", type=float, default=None, metavar="W",
                    help="the loss's chatter weight [per V] for every tuner (default tune's 0.1)")
-    p.add_argument("--boundary", type=int, default=0, metavar="N",
-                   help="the gradient tuner's --boundary (tune's boundary search; default 0: none, tune's default)")
+    p.add_argument("--boundary", type=int, default=None, metavar="N",
+                   help="the gradient tuner's --boundary (tune's boundary search; default tune's, 0: none)")
     p.add_argument("--stress", type=float, default=None, metavar="Q",
                    help="stress corners of every tuner's selection, as tune --stress (default: tune's, 0.01; 0: none)")
     p.add_argument("--tuner-seed", type=int, default=None, metavar="K",
@@ -664,7 +664,7 @@ def parse_args(argv):
     pick = lambda k: d[k] if base[k] is None else base[k]
     a.settings = dict(duration=base["duration"], horizon=pick("horizon"), realizations=pick("realizations"),
                       settle=pick("settle") if a.settle is None else a.settle, chatter_weight=pick("chatter_weight") if a.chatter_weight is None else a.chatter_weight,
-                      boundary=a.boundary,
+                      boundary=d["boundary"] if a.boundary is None else a.boundary,
                       startup_weight=d.get("startup_weight", 0.0) if a.startup_weight is None else a.startup_weight, seed=a.seed,
                       test_seed=a.test_seed, held_out=held, devices=a.devices, quick=a.quick,
                       explore=pick("explore") if a.explore is None else a.explore,

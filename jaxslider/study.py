@@ -74,13 +74,14 @@ DEFAULT_BUDGET = 60.0  # [s] of tuning per structure
 DEFAULT_REALIZATIONS = 256  # held out, as `jaxslider robustness`
 # the tuner's options a study passes on (the same for every structure); the others keep tune's defaults
 TUNE_OPTIONS = ("realizations", "iterations", "horizon", "risk", "lr", "restarts", "patience", "settle",
-                "chatter_weight", "grad_quantizer", "optimizer", "explore", "stress", "repair")
+                "chatter_weight", "grad_quantizer", "optimizer", "explore", "stress", "repair", "boundary")
 # the study tunes each structure by the gradient alone unless explore= is given: `jaxslider tune`'s
 # 40 CMA-ES generations take ~50 s of the default 60 s per structure on a 2-core CPU
 STUDY_EXPLORE = 0
 # the tuner the study's figures (docs/observers.md) were measured with: tune's default became Gauss-Newton,
-# 30 iterations, repair 20, after them (docs/tuning.md, "Gauss-Newton on the residuals"); not yet measured here
-STUDY_TUNER = dict(optimizer="lbfgs", iterations=80, repair=40)
+# 30 iterations, repair 20, after them (docs/tuning.md, "Gauss-Newton on the residuals"), and the boundary
+# search (10 points, "The boundary search") later; not yet measured here
+STUDY_TUNER = dict(optimizer="lbfgs", iterations=80, repair=40, boundary=0)
 
 
 def parse_structures(raw) -> list[str]:
@@ -167,7 +168,7 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
       budget: wall time of each structure's tuning [s] (compilation included; None: no limit);
         tune_options: the tuner's `TUNE_OPTIONS` (realizations: training and validation count,
         iterations, horizon [s], risk 'mean' | 'cvar:ALPHA' | 'worst', lr, restarts, ...), the same for
-        every structure, defaults those of `jaxslider tune`.
+        every structure, defaults those of `jaxslider tune` but `STUDY_EXPLORE` and `STUDY_TUNER`.
       test_realizations: held-out count; seed: of the training and validation realizations and the
         noise; test_seed: of the held-out sample (default seed; a stream disjoint from training's).
       spec: uncertainty spec (UncertaintySpec, dict or path; default the preset's, as robustness);

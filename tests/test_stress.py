@@ -127,7 +127,8 @@ def test_the_selection_takes_the_best_ranked_iterate_it_finds_that_fails_no_corn
 def test_the_boundary_search_takes_the_best_validating_chord_point_that_keeps_every_corner():
     """`job.boundary_search` against plain rollouts: the chord's gains by hand (geometric in each gain),
     each point's corner max |u| and validation loss from `loop.rollout` and `objective.trajectory_terms`,
-    and a driver limit on the corners set between the points' values, so that some points fail."""
+    and a driver limit on the corners set between the points' values, so that some points fail; then a
+    tracking-RMS requirement that S meets, misses, or that every point meets, against numpy's quantile."""
     import dataclasses
     import math
     from types import SimpleNamespace
@@ -138,7 +139,7 @@ def test_the_boundary_search_takes_the_best_validating_chord_point_that_keeps_ev
     from tuning.job import boundary_search
     from tuning.objective import Objective, trajectory_terms
     from tuning.realizations import VALIDATION, max_delay, realization_set
-    from tuning.risk import parse_risk
+    from tuning.risk import parse_requirement, parse_risk
     gains, plant, cfg = get_preset("realistic")
     cfg = dataclasses.replace(cfg, duration=0.03)
     obj, spec = Objective(settle=0.005), uncertainty.default_spec("realistic")
@@ -156,7 +157,8 @@ def test_the_boundary_search_takes_the_best_validating_chord_point_that_keeps_ev
             p = jax.tree.map(lambda a: a[i], real.plants)
             out.append(trajectory_terms(rollout(g, p, c2, real.keys[i]), p.u_max, obj, c2))
         return out
-    loss = {t: float(np.mean([x.loss for x in terms(point(t), val)])) for t in [0.0] + ts}
+    on_val = {t: terms(point(t), val) for t in [0.0] + ts}
+    loss = {t: float(np.mean([x.loss for x in on_val[t]])) for t in on_val}
     max_u = {t: max(float(x.max_abs_u) for x in terms(point(t), corners)) for t in ts}
     best_t = min(ts, key=loss.get)
     # the median: some points fail; just below the least-loss point's max |u|: that one fails too
@@ -165,10 +167,13 @@ def test_the_boundary_search_takes_the_best_validating_chord_point_that_keeps_ev
         res = SimpleNamespace(gains=gains, best_val_loss=loss[0.0], val_constraints=())
         b = boundary_search(res, target, 2, 4, cfg, val, lim, 1, obj, parse_risk("mean"), (), 0.99)
         assert [p["t"] for p in b["points"]] == ts
+        kept = [t for t in ts if max_u[t] <= limit and loss[t] < loss[0.0]]
+        # the corners run on the points below S in order of their loss, up to the first that keeps them
+        ran = {t for t in ts if loss[t] < loss[0.0] and (not kept or loss[t] <= min(loss[k] for k in kept))}
         for p in b["points"]:
             assert p["validation_risk"] == pytest.approx(loss[p["t"]], rel=1e-9)
-            assert (p["corners_failed"] > 0) == (max_u[p["t"]] > limit)
-        kept = [t for t in ts if max_u[t] <= limit and loss[t] < loss[0.0]]
+            assert (p["corners_failed"] is not None) == (p["t"] in ran)
+            assert p["t"] not in ran or (p["corners_failed"] > 0) == (max_u[p["t"]] > limit)
         assert b["kept"] == bool(kept) and b["validation_risk_before"] == loss[0.0]
         assert best_t not in kept or limit > max_u[best_t]
         if kept:
@@ -177,3 +182,19 @@ def test_the_boundary_search_takes_the_best_validating_chord_point_that_keeps_ev
             assert math.isclose(float(b["gains"].K1), float(gains.K1) * 3.0 ** best, rel_tol=1e-12)
         else:
             assert b["t"] is None and "gains" not in b
+    # a tracking-RMS requirement (numpy's quantile of the points' validation RMS, which grows along this
+    # chord), every corner within an infinite limit: one that S meets must hold, one it misses not worsen
+    rms = {t: float(np.quantile([float(x.rms_error) for x in on_val[t]], 0.99)) for t in on_val}
+    lim = corners._replace(plants=corners.plants._replace(u_max=np.full(2, np.inf)))
+    picks = []
+    for bound in (rms[0.0] * (1 + 1e-9), rms[0.0] / 2, max(rms.values())):
+        c0 = math.log(rms[0.0] / bound)
+        res = SimpleNamespace(gains=gains, best_val_loss=loss[0.0], val_constraints=(c0,))
+        b = boundary_search(res, target, 2, 4, cfg, val, lim, 1, obj, parse_risk("mean"),
+                            (parse_requirement(f"rms<={bound!r}"),), 0.99)
+        kept = [t for t in ts if loss[t] < loss[0.0] and rms[t] <= max(rms[0.0], bound) * (1 + 1e-12)]
+        assert b["t"] == (min(kept, key=loss.get) if kept else None)
+        picks.append(b["t"])
+        if kept:
+            assert b["validation_c"][0] == pytest.approx(math.log(rms[b["t"]] / bound), abs=1e-9)
+    assert len(set(picks)) > 1  # the requirement decided

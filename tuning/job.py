@@ -33,7 +33,7 @@ DEFAULTS = dict(
     risk="mean", require=(), require_quantile=0.99, restarts=4, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
     penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="gn", prune_at=10, explore=40,
-    startup_weight="auto", stress=0.01, repair=20, boundary=0,
+    startup_weight="auto", stress=0.01, repair=20, boundary=10,
 )
 OPTIMIZERS = ("adam", "lbfgs", "gn")
 REPAIR_GAP = 1.05  # a stable pick validating more than this x the best's (unstable) starts a repair pass
@@ -302,16 +302,18 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                f"{res.best_val_loss:.4g} against the best's {res.val_loss_unchecked:.4g}, which fails "
                f"{len(res.unchecked_failed)}")
         say(f"repair: {why}; {o['repair']} iterations from the best with those corners as constraints")
+        t_repair = time.perf_counter()
         fixed = autotune(res.unchecked_gains, plant, stages[-1][0], stages=((stages[-1][0], o["repair"]),),
                          time_budget=left, scenarios=failing, **common)
         kept = (len(fixed.stress_failed) < len(res.stress_failed)
                 or (not fixed.stress_failed and not res.stress_failed and fixed.best_val_loss < res.best_val_loss))
-        repair = dict(iterations=int(len(fixed.history.iteration)), stopped=fixed.stopped, scenarios=list(res.unchecked_failed),
+        repair = dict(iterations=int(len(fixed.history.iteration)), stopped=fixed.stopped,
+                      seconds=time.perf_counter() - t_repair, scenarios=list(res.unchecked_failed),
                       failed_after=list(fixed.stress_failed), best_iteration=fixed.best_iteration, kept=kept,
                       validation_risk=fixed.best_val_loss, validation_risk_before=res.best_val_loss,
                       scenario_c=max(fixed.val_constraints[len(reqs):]))
-        say(f"repair: {repair['iterations']} iterations ({fixed.stopped}); its selection fails {len(fixed.stress_failed)} "
-            f"corner(s), validation risk {fixed.best_val_loss:.4g} against {res.best_val_loss:.4g}: "
+        say(f"repair: {repair['iterations']} iterations ({fixed.stopped}) in {repair['seconds']:.0f} s; its selection "
+            f"fails {len(fixed.stress_failed)} corner(s), validation risk {fixed.best_val_loss:.4g} against {res.best_val_loss:.4g}: "
             + ("kept" if kept else "not kept (no fewer, no better)"))
         if kept:  # the selection is the repair's; the history stays the first pass's (the report's "repair")
             m = len(reqs)
@@ -321,8 +323,10 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                                feasible=all(c <= 0 for c in fixed.val_constraints[:m]))
     boundary = None
     if o["boundary"] and corners is not None and target_failed and not res.stress_failed:
+        t_boundary = time.perf_counter()
         boundary = boundary_search(res, target, len(target_failed), o["boundary"], cfg, val, corners, n_dev, obj, risk,
                                    reqs, o["require_quantile"])
+        boundary["seconds"] = time.perf_counter() - t_boundary
         say(boundary_line(boundary))
         if boundary["kept"]:
             c = tuple(boundary["validation_c"])
@@ -383,9 +387,12 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
 def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev, obj, risk, reqs, q) -> dict:
     """The selection's gains S keep every stress corner; the best validated iterate T (`target`) fails
     some. On the chord g(t) = S^(1-t) T^t (per gain: geometric where both are > 0, else linear), t = 1/n
-    ... 1, the point of least validation risk that keeps every corner (within u_max, not diverged)
-    and every requirement S meets on validation, if it validates below S (docs/tuning.md, "The
-    boundary search"). Returns the report's dict (t None where no point is kept; "gains" while kept)."""
+    ... 1, the point of least validation risk that keeps every corner (within u_max, not diverged),
+    every requirement S meets on validation and misses none of the others by more than S does, if it
+    validates below S (docs/tuning.md, "The boundary search"). Every point runs on the validation
+    plants; the corners run on the candidates in order of their risk until one keeps them all, which
+    selects the same point as running every point on them. Returns the report's dict (t None where no
+    point is kept; "gains" while kept; a point's corners_failed None where its corners did not run)."""
     import jax.numpy as jnp
     from .risk import risk_value
     S = res.gains
@@ -394,29 +401,35 @@ def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev
     ts = np.arange(1, n + 1) / n
     pts = [type(S)(**{k: jnp.asarray(mix(float(getattr(S, k)), float(getattr(target, k)), t), jnp.float64)
                       for k in S._fields}) for t in ts]
-    u_max = np.asarray(corners.plants.u_max)
-    best = dict(t=None, validation_risk=float(res.best_val_loss), validation_c=list(res.val_constraints[:len(reqs)]))
-    points = []
-    for t, g, v, c in zip(ts, pts, _terms_on(pts, cfg, val, n_dev, obj), _terms_on(pts, cfg, corners, n_dev, obj)):
-        failed = int(np.sum(np.asarray(c.diverged) | ~(np.asarray(c.max_abs_u) <= u_max)))
+    points, candidates = [], []
+    for t, g, v in zip(ts, pts, _terms_on(pts, cfg, val, n_dev, obj)):
         f = float(risk_value(jnp.asarray(v.loss), risk))
         cs = [math.log(max(float(np.quantile(getattr(v, r.field), q)), 1e-300) / r.bound) for r in reqs]  # risk.py's c
-        ok = (failed == 0 and not np.any(v.diverged)
-              and all(cj <= 0 for cj, c0 in zip(cs, res.val_constraints) if c0 <= 0))
-        points.append(dict(t=float(t), validation_risk=f, corners_failed=failed))
-        if ok and f < best["validation_risk"]:
-            best = dict(t=float(t), validation_risk=f, validation_c=cs, gains=g)
+        points.append(dict(t=float(t), validation_risk=f, corners_failed=None))
+        if (f < res.best_val_loss and not np.any(v.diverged)  # no requirement S meets broken, none it misses worse
+                and all(cj <= max(c0, 0) for cj, c0 in zip(cs, res.val_constraints))):
+            candidates.append((f, len(points) - 1, cs, g))
+    u_max = np.asarray(corners.plants.u_max)
+    best = dict(t=None, validation_risk=float(res.best_val_loss), validation_c=list(res.val_constraints[:len(reqs)]))
+    for f, i, cs, g in sorted(candidates, key=lambda c: c[:2]):
+        c, = _terms_on([g], cfg, corners, n_dev, obj)
+        points[i]["corners_failed"] = int(np.sum(np.asarray(c.diverged) | ~(np.asarray(c.max_abs_u) <= u_max)))
+        if points[i]["corners_failed"] == 0:
+            best = dict(t=points[i]["t"], validation_risk=f, validation_c=cs, gains=g)
+            break
     return dict(points=points, target_failed=n_failed, validation_risk_before=float(res.best_val_loss),
                 kept=best["t"] is not None, **best)
 
 
 def boundary_line(b: dict) -> str:
     """The report's line for a boundary search (`boundary_search`)."""
+    ran = sum(p["corners_failed"] is not None for p in b["points"])
     return (f"boundary search: {len(b['points'])} points on the line from the selection toward the best validated "
-            f"iterate (which fails {b['target_failed']} corner(s)): "
+            f"iterate (which fails {b['target_failed']} corner(s)), the corners run on {ran} of them: "
             + (f"t = {b['t']:.3g} keeps every corner and validates at {b['validation_risk']:.4g} against "
                f"{b['validation_risk_before']:.4g}: selected" if b["kept"] else
-               "none keeps every corner and validates better: the selection stands"))
+               "none keeps every corner and validates better: the selection stands")
+            + (f" ({b['seconds']:.0f} s)" if "seconds" in b else ""))
 
 
 def _optimizer(o: dict):
