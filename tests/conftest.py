@@ -28,7 +28,7 @@ jax.devices()  # start JAX now: later requests for more CPU devices have no effe
 
 
 # Seconds each file took on this 2-core machine (`pytest --durations=0`, sum of its tests' setup,
-# call and teardown, on the AMD machine of 2026-12-21; approximate, compile-bound). The parallel workers
+# call and teardown, on the AMD machine of 2026-12-24, at a747290: 1007 s in all; approximate, compile-bound). The parallel workers
 # take whole files (--dist loadfile) in the collection order (--no-loadscope-reorder), and this puts the
 # heaviest first (longest processing time first): otherwise xdist orders files by their number of tests,
 # which left the notebook files to run last, on one worker, while the other had nothing left. A file not
@@ -36,12 +36,12 @@ jax.devices()  # start JAX now: later requests for more CPU devices have no effe
 # autotune notebook's quick tunings are test_tuning.py's CLI runs (CLI_TUNE), whose programs it then finds
 # in the shared cache (58 s in the suite; 150 s with its former quick budget, which shared nothing).
 FILE_SECONDS = {
-    "test_robust_tuning.py": 233, "test_tuning.py": 203, "test_realtime.py": 81, "test_study.py": 72,
-    "test_robustness.py": 63, "test_notebooks.py": 59, "test_fuzz.py": 49, "test_loop.py": 39, "test_identify.py": 35,
-    "test_export_c.py": 27, "test_observers.py": 20, "test_excite.py": 19, "test_ideal_model.py": 16,
-    "test_plant.py": 16, "test_stress.py": 16, "test_lbfgs.py": 16, "test_cli_export.py": 14,
-    "test_cli_simulate.py": 13, "test_explore.py": 10, "test_stage.py": 9, "test_kernel.py": 9,
-    "test_reference.py": 8, "test_baseline.py": 8, "test_bad_input.py": 7,
+    "test_robust_tuning.py": 195, "test_tuning.py": 152, "test_realtime.py": 82, "test_study.py": 81,
+    "test_robustness.py": 67, "test_fuzz.py": 62, "test_gauss_newton.py": 47, "test_identify.py": 41,
+    "test_notebooks.py": 39, "test_loop.py": 28, "test_stress.py": 26, "test_export_c.py": 23,
+    "test_observers.py": 22, "test_excite.py": 19, "test_plant.py": 17, "test_ideal_model.py": 16,
+    "test_cli_export.py": 13, "test_cli_simulate.py": 12, "test_lbfgs.py": 10, "test_stage.py": 9,
+    "test_reference.py": 8, "test_kernel.py": 6, "test_baseline.py": 6, "test_xla_flags.py": 6, "test_bad_input.py": 6,
 }
 
 
