@@ -75,3 +75,12 @@ def test_the_history_figure_draws_the_cma_es_phase_before_iteration_0():
     np.testing.assert_array_equal(line.get_ydata(), [0.9, 0.8, 0.8, 0.4, 0.3])
     without = plot_history(h)
     assert not [ln for ln in without.axes[0].get_lines() if ln.get_label().startswith("CMA-ES")]
+    # gains selected off the history (repair, boundary search): a line at their validation risk
+    assert not [ln for ln in without.axes[0].get_lines() if ln.get_label().startswith("selected")]
+    (sel,) = [ln for ln in plot_history(h, selected=(0.3, "boundary search, t = 0.8")).axes[0].get_lines()
+              if ln.get_label() == "selected: boundary search, t = 0.8"]
+    np.testing.assert_array_equal(sel.get_ydata(), [0.3, 0.3])
+    # two restarts: each one's validation drawn, the best validated marked wherever it lies
+    two = h._replace(val_loss_all=np.array([[0.6, 0.7], [np.nan, np.nan], [0.2, 0.1]]))
+    (best,) = [ln for ln in plot_history(two).axes[0].get_lines() if ln.get_label().startswith("best validated")]
+    assert best.get_label() == "best validated (iteration 2, restart 1)" and list(best.get_ydata()) == [0.1]

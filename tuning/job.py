@@ -113,9 +113,14 @@ class TuneReport(NamedTuple):
     def plot(self, path=None):
         """The tuning history figure (tuning.plots.plot_history); saved as PNG if path is given."""
         from .plots import plot_history
+        r = self.report
+        how = (f"boundary search, t = {r['boundary']['t']:.2g}" if (r.get("boundary") or {}).get("kept") else
+               "repair pass" if (r.get("repair") or {}).get("kept") else
+               "the best validated that keeps every stress corner" if (r.get("stress") or {}).get("skipped") else None)
         return plot_history(self.result.history, path, free=list(self.result.free), explored=self.result.explored,
-                            title="jaxslider tune " + (f"--stage {self.report['stage_file']}" if self.report["stage_file"]
-                                                       else f"--preset {self.report['preset']}"))
+                            selected=None if how is None else (r["tuning"]["best_validation_risk"], how),
+                            title="jaxslider tune " + (f"--stage {r['stage_file']}" if r["stage_file"]
+                                                       else f"--preset {r['preset']}"))
 
     def save(self, out: str, plot: str | None = None, report: str | None = None) -> None:
         """Write the gains file (jaxslider.gains/1) and, if asked, the history PNG and the report JSON:

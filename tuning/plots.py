@@ -8,14 +8,18 @@ import numpy as np
 from .autotune import History
 
 
-def plot_history(history: History, path=None, free=None, title: str = "", explored: dict | None = None):
-    """Three panels: (a) training and validation loss, (b) each tuned gain relative to its start
-    (log scale), (c) global norm of the z-gradient before clipping. Returns the matplotlib Figure;
+def plot_history(history: History, path=None, free=None, title: str = "", explored: dict | None = None,
+                 selected: tuple[float, str] | None = None):
+    """Three panels: (a) training and validation loss (of the selected restart; with several, every
+    restart's validation too, and the best validated among them marked), (b) each tuned gain
+    relative to its start (log scale), (c) global norm of the z-gradient before clipping. Returns the matplotlib Figure;
     saves it (PNG) to `path` (a file name or a binary file object) if given.
 
     free: names of the gains to draw in (b) (default: those that changed during the run).
     explored: the CMA-ES phase's record (`TuneResult.explored`): its best training risk per
     generation g is drawn in (a) at iteration g - G (the start's at -G), up to the gradient's 0.
+    selected: (validation risk, how) of gains selected off the history (a corner-stable iterate, the
+    repair pass, the boundary search): a dashed line at that risk in (a), labelled `how`.
     """
     import matplotlib.pyplot as plt  # no backend switch: a notebook keeps showing figures
 
@@ -25,10 +29,22 @@ def plot_history(history: History, path=None, free=None, title: str = "", explor
     a.semilogy(it, history.train_loss, color="tab:blue", lw=1.2, label="training")
     v = np.asarray(history.val_loss)
     ok = np.isfinite(v)
-    a.semilogy(it[ok], v[ok], color="tab:red", lw=1.2, label="validation")
-    if ok.any():
-        b = int(np.argmin(np.where(ok, v, np.inf)))
-        a.plot(it[b], v[b], "o", color="tab:red", ms=6, mfc="none", label=f"best (iteration {it[b]})")
+    v_all = np.asarray(history.val_loss_all, np.float64).reshape(len(it), -1)
+    multi = v_all.shape[1] > 1
+    a.semilogy(it[ok], v[ok], color="tab:red", lw=1.2,
+               label="validation" + (" (the selection's restart)" if multi else ""))
+    for j in range(v_all.shape[1] if multi else 0):  # every restart's validation, and the best among them
+        o = np.isfinite(v_all[:, j])
+        a.semilogy(it[o], v_all[o, j], color="tab:red", lw=0.6, alpha=0.35,
+                   label="validation, each restart" if j == 0 else None)
+    cand = v_all if multi else v[:, None]
+    fin = np.isfinite(cand)
+    if fin.any():
+        k, r = np.unravel_index(int(np.argmin(np.where(fin, cand, np.inf))), cand.shape)
+        a.plot(it[k], cand[k, r], "o", color="tab:red", ms=6, mfc="none",
+               label=f"best validated (iteration {it[k]}" + (f", restart {r})" if multi else ")"))
+    if selected is not None:
+        a.axhline(selected[0], color="tab:red", lw=0.9, ls="--", label=f"selected: {selected[1]}")
     trace = (explored or {}).get("trace") or []
     if trace:
         g = len(trace)
