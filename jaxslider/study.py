@@ -79,8 +79,8 @@ TUNE_OPTIONS = ("realizations", "iterations", "horizon", "risk", "lr", "restarts
 # 40 CMA-ES generations take ~50 s of the default 60 s per structure on a 2-core CPU
 STUDY_EXPLORE = 0
 # the tuner the study's figures (docs/observers.md) were measured with: tune's default became Gauss-Newton,
-# 30 iterations, repair 20, after them (docs/tuning.md, "Gauss-Newton on the residuals"), and the boundary
-# search (10 points, "The boundary search") later; not yet measured here
+# 30 iterations, repair 20, after them (docs/tuning.md, "Gauss-Newton on the residuals"), the boundary
+# search (10 points, "The boundary search") and repair 6 ("A shorter repair") later; not yet measured here
 STUDY_TUNER = dict(optimizer="lbfgs", iterations=80, repair=40, boundary=0)
 
 

@@ -490,3 +490,25 @@ def test_the_report_warns_when_the_tuned_gains_saturate_or_diverge_on_held_out_p
     assert "16 validation realizations" in w
     w = held_out_warnings(rep(0.0, 2))
     assert w == ["warning: the tuned gains diverge on 2 of 256 held-out realizations"]
+
+
+def test_the_report_warns_when_the_tuned_gains_do_worse_than_the_starting_gains_held_out():
+    """Measured (2026-12-24, `jaxslider tune --repair 0`, seed 0): the corner walk's pick, a spread start
+    that keeps every stress corner, held out mean loss 3.138 against Table 1's 0.6002 (which fails 8 of 32
+    corners), and the report said nothing. It now warns with both losses and why the pick was taken."""
+    from tuning.job import held_out_warnings
+
+    def rep(after, before, failed_before=(1,) * 8, failed_after=()):
+        side = lambda loss, rms: {"saturated_fraction": 0.0, "n_diverged": 0, "loss_mean": loss,
+                                  "tracking_rms": {"mean": rms}}
+        return {"tuning": {"validation_realizations": 16},
+                "held_out": {"count": 64, "after": side(after, 3.1e-6), "before": side(before, 4.9e-7)},
+                "stress": {"count": 32, "before": {"failed": list(failed_before)}, "after": {"failed": list(failed_after)}}}
+    assert held_out_warnings(rep(0.0029, 0.6002)) == []
+    assert held_out_warnings(rep(0.6002, 0.6002)) == []  # equal is not worse
+    (w,) = held_out_warnings(rep(3.138, 0.6002))
+    assert w.startswith("warning: the tuned gains do worse than the starting gains on the held-out plants, mean loss "
+                        "3.138 against 0.6002 (tracking RMS mean 3.100e-06 against 4.900e-07 m): the selection keeps "
+                        "every stress corner, the starting gains fail 8 of 32")
+    (w,) = held_out_warnings(rep(3.138, 0.6002, failed_before=()))  # no corner trade-off to explain it
+    assert "stress corner" not in w and w.endswith("(--iterations, --restarts, --repair), or keep the starting gains")

@@ -33,7 +33,7 @@ DEFAULTS = dict(
     risk="mean", require=(), require_quantile=0.99, restarts=4, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
     penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="gn", prune_at=10, explore=40,
-    startup_weight="auto", stress=0.01, repair=20, boundary=10,
+    startup_weight="auto", stress=0.01, repair=6, boundary=10,
 )
 OPTIMIZERS = ("adam", "lbfgs", "gn")
 REPAIR_GAP = 1.05  # a stable pick validating more than this x the best's (unstable) starts a repair pass
@@ -627,7 +627,8 @@ def stress_lines(report: dict) -> list[str]:
 
 def held_out_warnings(report: dict) -> list[str]:
     """A line for each way the tuned gains fail on held-out plants that the selection did not see:
-    driver saturation, divergence (a report dict of `tune`; [] without a held-out set)."""
+    driver saturation, divergence, a mean loss above the starting gains' (a report dict of `tune`; [] without
+    a held-out set)."""
     held = report["held_out"]
     if not held:
         return []
@@ -640,6 +641,17 @@ def held_out_warnings(report: dict) -> list[str]:
                    f"tune on more (--realizations, --val-realizations) or check with jaxslider robustness")
     if a["n_diverged"] > 0:
         out.append(f"warning: the tuned gains diverge on {a['n_diverged']} of {n} held-out realizations")
+    b = held.get("before") or {}
+    if a.get("loss_mean") is not None and b.get("loss_mean") is not None and a["loss_mean"] > b["loss_mean"]:
+        s = report.get("stress") or {}
+        why = (f": the selection keeps every stress corner, the starting gains fail {len(s['before']['failed'])} of "
+               f"{s['count']}, and no stable iterate found did better" if s and s["before"]["failed"]
+               and not s["after"]["failed"] else "")
+        out.append(f"warning: the tuned gains do worse than the starting gains on the held-out plants, mean loss "
+                   f"{a['loss_mean']:.4g} against {b['loss_mean']:.4g} (tracking RMS mean {a['tracking_rms']['mean']:.3e} "
+                   f"against {b['tracking_rms']['mean']:.3e} m){why}: tune longer (--iterations, --restarts, --repair)"
+                   + (", or keep the starting gains if the stage cannot reach those corners" if why else
+                      ", or keep the starting gains"))
     return out
 
 
