@@ -510,5 +510,8 @@ def test_the_report_warns_when_the_tuned_gains_do_worse_than_the_starting_gains_
     assert w.startswith("warning: the tuned gains do worse than the starting gains on the held-out plants, mean loss "
                         "3.138 against 0.6002 (tracking RMS mean 3.100e-06 against 4.900e-07 m): the selection keeps "
                         "every stress corner, the starting gains fail 8 of 32")
+    r = rep(float("inf"), 0.6002)
+    r["held_out"]["after"]["tracking_rms"]["mean"] = None  # every held-out plant diverged: no statistic
+    assert "(tracking RMS mean - against 4.900e-07 m)" in held_out_warnings(r)[0]
     (w,) = held_out_warnings(rep(3.138, 0.6002, failed_before=()))  # no corner trade-off to explain it
     assert "stress corner" not in w and w.endswith("(--iterations, --restarts, --repair), or keep the starting gains")

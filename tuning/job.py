@@ -647,9 +647,10 @@ def held_out_warnings(report: dict) -> list[str]:
         why = (f": the selection keeps every stress corner, the starting gains fail {len(s['before']['failed'])} of "
                f"{s['count']}, and no stable iterate found did better" if s and s["before"]["failed"]
                and not s["after"]["failed"] else "")
+        rms = lambda side: "-" if side["tracking_rms"]["mean"] is None else f"{side['tracking_rms']['mean']:.3e}"
         out.append(f"warning: the tuned gains do worse than the starting gains on the held-out plants, mean loss "
-                   f"{a['loss_mean']:.4g} against {b['loss_mean']:.4g} (tracking RMS mean {a['tracking_rms']['mean']:.3e} "
-                   f"against {b['tracking_rms']['mean']:.3e} m){why}: tune longer (--iterations, --restarts, --repair)"
+                   f"{a['loss_mean']:.4g} against {b['loss_mean']:.4g} (tracking RMS mean {rms(a)} against {rms(b)} m)"
+                   f"{why}: tune longer (--iterations, --restarts, --repair)"
                    + (", or keep the starting gains if the stage cannot reach those corners" if why else
                       ", or keep the starting gains"))
     return out
