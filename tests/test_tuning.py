@@ -515,3 +515,22 @@ def test_the_report_warns_when_the_tuned_gains_do_worse_than_the_starting_gains_
     assert "(tracking RMS mean - against 4.900e-07 m)" in held_out_warnings(r)[0]
     (w,) = held_out_warnings(rep(3.138, 0.6002, failed_before=()))  # no corner trade-off to explain it
     assert "stress corner" not in w and w.endswith("(--iterations, --restarts, --repair), or keep the starting gains")
+
+
+def test_without_a_held_out_set_the_report_compares_the_tuned_gains_with_the_starting_gains_on_validation():
+    """`--test-realizations 0` left nothing to compare with the starting gains (the 2026-12-24 note): the
+    starting gains' validation risk is computed, by the evaluation path, and the report warns when the
+    selection's is higher. Oracle: the tuner's own record of the start, restart 0 at iteration 0 (Table 1,
+    no CMA-ES phase), computed by the training loop's validation."""
+    from tuning.job import held_out_warnings, tune
+    rep = tune("realistic", **{**TINY, "test_realizations": 0, "val_realizations": 2, "restarts": 1, "explore": 0,
+                               "stress": 0})
+    t = rep.report["tuning"]
+    assert rep.report["held_out"] is None
+    assert t["start_validation_risk"] == pytest.approx(float(rep.result.history.val_loss_all[0, 0]), rel=1e-12)
+    worse = {"tuning": {**t, "best_validation_risk": 2 * t["start_validation_risk"]}, "held_out": None,
+             "stress": {"count": 32, "before": {"failed": [1, 2]}, "after": {"failed": []}}}
+    (w,) = held_out_warnings(worse)
+    assert w.startswith("warning: the tuned gains do worse than the starting gains on the 2 validation realizations "
+                        "(no held-out set), risk ") and "the starting gains fail 2 of 32" in w, w
+    assert held_out_warnings({**worse, "tuning": {**t, "best_validation_risk": t["start_validation_risk"]}}) == []

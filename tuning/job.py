@@ -343,6 +343,11 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     t1 = time.perf_counter()
     held = _held_out(gains0, res.gains, plant, cfg, spec, sampling, test_seed, n_test, n_dev, obj, reqs,
                      o["require_quantile"]) if n_test else None
+    start_val = None  # without a held-out set, the starting gains' validation risk is the comparison left
+    if not n_test:
+        from .risk import risk_value
+        v0, = _terms_on([gains0], cfg, val, n_dev, obj)
+        start_val = float(risk_value(np.asarray(v0.loss), risk))
     stress = (_stress(gains0, res.gains, plant, cfg, spec, o["seed"], o["stress"], n_dev, obj)
               if o["stress"] else None)
     if stress:  # the validation risks only where the rule chose (both are then finite)
@@ -365,6 +370,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                   tuning=dict(iterations=int(len(h.iteration)), stopped=res.stopped, seconds=t_tune,
                               best_iteration=res.best_iteration, best_restart=res.best_restart,
                               best_validation_risk=res.best_val_loss, feasible_on_validation=res.feasible,
+                              start_validation_risk=start_val,
                               validation_realizations=n_val,
                               explore=None if res.explored is None else {k: v for k, v in res.explored.items()
                                                                          if k != "trace"},
@@ -627,13 +633,22 @@ def stress_lines(report: dict) -> list[str]:
 
 def held_out_warnings(report: dict) -> list[str]:
     """A line for each way the tuned gains fail on held-out plants that the selection did not see:
-    driver saturation, divergence, a mean loss above the starting gains' (a report dict of `tune`; [] without
-    a held-out set)."""
-    held = report["held_out"]
+    driver saturation, divergence, a mean loss above the starting gains' (a report dict of `tune`). Without
+    a held-out set, a validation risk above the starting gains' is the one warning left."""
+    held, tuning = report["held_out"], report["tuning"]
+    s = report.get("stress") or {}
+    corners = s and s["before"]["failed"] and not s["after"]["failed"]
+    why = (f": the selection keeps every stress corner, the starting gains fail {len(s['before']['failed'])} of "
+           f"{s['count']}, and no stable iterate found did better" if corners else "")
+    advice = (": tune longer (--iterations, --restarts, --repair)" + (", or keep the starting gains if the stage cannot "
+              "reach those corners" if why else ", or keep the starting gains"))
     if not held:
-        return []
+        a, b = tuning.get("best_validation_risk"), tuning.get("start_validation_risk")
+        return [] if a is None or b is None or not a > b else [
+            f"warning: the tuned gains do worse than the starting gains on the {tuning['validation_realizations']} "
+            f"validation realizations (no held-out set), risk {a:.4g} against {b:.4g}{why}{advice}"]
     a, n = held["after"], held["count"]
-    n_val = report["tuning"]["validation_realizations"]
+    n_val = tuning["validation_realizations"]
     out = []
     if a["saturated_fraction"] > 0:
         out.append(f"warning: the tuned gains saturate the driver on {round(a['saturated_fraction'] * n)} of {n} held-out "
@@ -643,16 +658,10 @@ def held_out_warnings(report: dict) -> list[str]:
         out.append(f"warning: the tuned gains diverge on {a['n_diverged']} of {n} held-out realizations")
     b = held.get("before") or {}
     if a.get("loss_mean") is not None and b.get("loss_mean") is not None and a["loss_mean"] > b["loss_mean"]:
-        s = report.get("stress") or {}
-        why = (f": the selection keeps every stress corner, the starting gains fail {len(s['before']['failed'])} of "
-               f"{s['count']}, and no stable iterate found did better" if s and s["before"]["failed"]
-               and not s["after"]["failed"] else "")
         rms = lambda side: "-" if side["tracking_rms"]["mean"] is None else f"{side['tracking_rms']['mean']:.3e}"
         out.append(f"warning: the tuned gains do worse than the starting gains on the held-out plants, mean loss "
                    f"{a['loss_mean']:.4g} against {b['loss_mean']:.4g} (tracking RMS mean {rms(a)} against {rms(b)} m)"
-                   f"{why}: tune longer (--iterations, --restarts, --repair)"
-                   + (", or keep the starting gains if the stage cannot reach those corners" if why else
-                      ", or keep the starting gains"))
+                   f"{why}{advice}")
     return out
 
 
