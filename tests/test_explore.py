@@ -12,7 +12,7 @@ pytest.importorskip("cma")
 
 from jaxslider import get_preset, uncertainty  # noqa: E402
 from tuning.autotune import autotune  # noqa: E402
-from tuning.explore import CMASearch, explore  # noqa: E402
+from tuning.explore import CMASearch, explore, islands  # noqa: E402
 from tuning.objective import Objective  # noqa: E402
 
 
@@ -27,6 +27,37 @@ def test_cma_finds_the_minimum_of_a_quadratic_and_repeats_itself():
     # at least the default population (4 + 3 ln 4 = 8) per generation: more after an IPOP restart
     assert rec["evaluations"] >= 1 + 150 * 8 and np.all(np.diff(rec["trace"]) <= 0)
     assert rec["start_risk"] == f([[0.0] * 4])[0]
+
+
+def test_islands_share_half_the_generations_and_the_best_goes_on_to_the_quadratics_minimum():
+    """N searches from one start scout (G // 2) // N generations each, evaluated as one batch; the one
+    of least risk then runs the rest and still reaches the closed-form minimiser; one island is the
+    single search of before, bit for bit."""
+    centre = np.array([1.0, -2.0, 0.5, 3.0])
+    scale = np.array([1.0, 10.0, 0.1, 3.0])
+    calls = []
+
+    def f(rows):
+        calls.append(len(rows))
+        return [float(np.sum((scale * (np.asarray(r) - centre)) ** 2)) for r in rows]
+    best, rec = explore(f, islands([0.0] * 4, seed=3, n=3, sigma0=1.0), generations=200)
+    np.testing.assert_allclose(best, centre, atol=1e-4)
+    assert rec["islands"] == 3 and rec["scout"] == 33 and rec["generations"] == 200
+    assert calls[0] == 1 and calls[1:34] == [3 * 8] * 33  # the start, then 33 batches of the 3 islands' candidates
+    assert len(calls) == 1 + 33 + (200 - 99) and rec["evaluations"] == sum(calls)
+    assert rec["island"] == int(np.argmin(rec["island_risks"])) and rec["best_risk"] <= min(rec["island_risks"])
+    assert len(set(rec["island_risks"])) == 3  # three different streams
+    assert len(rec["trace"]) == 33 + 101 and np.all(np.diff(rec["trace"]) <= 0)
+    one, rec1 = explore(f, islands([0.0] * 4, seed=3, n=1, sigma0=1.0), generations=150)
+    single, rec0 = explore(f, CMASearch([0.0] * 4, seed=3, sigma0=1.0), generations=150)
+    assert one == single and rec1["trace"] == rec0["trace"] and rec1["scout"] == 0
+    # island 0 draws the single search's numbers, the others their own (cma seeds numpy's global generator
+    # unless given one: islands built side by side would share the last one's stream)
+    isl, single = islands([0.0] * 4, seed=3, n=3, sigma0=1.0), CMASearch([0.0] * 4, seed=3, sigma0=1.0)
+    first = [s.ask() for s in isl]
+    assert first[0] == single.ask() and first[1] != first[0] and first[2] != first[1]
+    again, rec3 = explore(f, islands([0.0] * 4, seed=3, n=3, sigma0=1.0), generations=200)
+    assert again == best and rec3["trace"] == rec["trace"]  # deterministic for a seed
 
 
 def test_a_non_finite_loss_is_the_worst_not_an_error_and_a_flat_one_ends():

@@ -344,6 +344,8 @@ def test_tuner_refuses_bad_settings(small_problem):
         autotune(gains, plant, cfg, **{**kw, "explore": -1})
     with pytest.raises(ValueError, match="explore_sigma = 0"):
         autotune(gains, plant, cfg, **{**kw, "explore": 2, "explore_sigma": 0.0})
+    with pytest.raises(ValueError, match="explore_islands = 0"):
+        autotune(gains, plant, cfg, **{**kw, "explore": 2, "explore_islands": 0})
 
 
 # ------------------------------------------------------------------------------------------------
@@ -360,6 +362,7 @@ def test_tuner_refuses_bad_settings(small_problem):
     (["--risk-start", "1"], r"--risk-start = 1.0 must be in \[0, 1\)"),
     (["--prune-at", "-1"], r"--prune-at = -1 must be an integer >= 0"),
     (["--explore", "-1"], r"--explore = -1 must be an integer >= 0"),
+    (["--islands", "0"], r"--islands = 0 must be an integer >= 1"),
     (["--boundary", "-1"], r"--boundary = -1 must be an integer >= 0"),
     (["--repair", "-1"], r"--repair = -1 must be an integer >= 0"),
     (["--startup-weight", "1.5"], r"--startup-weight = 1.5 must be 'auto' or a number in \[0, 1\]"),

@@ -489,11 +489,11 @@ def _layout(real: Realizations, rows: tuple, mesh, chunk: int) -> _Layout:
 
 
 def _explore(z0, transforms, static_tr, real: Realizations, config, objective, risk, mesh, chunk, generations: int,
-             sigma0: float, seed: int, log):
+             sigma0: float, seed: int, log, n_islands: int = 1):
     """(z0 moved to the best point of `generations` of CMA-ES on the risk over `real` at `config`,
     record) (tuning/explore.py). Candidates are evaluated as one batch of (candidate x realization)
     elements, as the validation is."""
-    from .explore import CMASearch, explore
+    from .explore import explore, islands
     free = [k for k in z0._fields if k in transforms]
     B = int(np.shape(real.keys)[0])
     fmap = _terms_map(config, objective, mesh, chunk)
@@ -509,7 +509,8 @@ def _explore(z0, transforms, static_tr, real: Realizations, config, objective, r
         terms = fmap(L.gains(_gains_of(rows_z(rows), transforms=static_tr)), L.plants, L.keys)
         return reduce(terms, shape=(len(rows), B))[0]
 
-    best, record = explore(risk_rows, CMASearch([float(getattr(z0, k)) for k in free], seed, sigma0), generations, log)
+    best, record = explore(risk_rows, islands([float(getattr(z0, k)) for k in free], seed, n_islands, sigma0),
+                           generations, log)
     z_best = project(jax.tree.map(lambda a: jnp.asarray(a[0]), rows_z([best])), transforms)
     return z_best, record
 
@@ -538,7 +539,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
              rho: float = 1.0, restarts: int = 1, spread: float = 0.5, stages=None, val_config=None,
              devices="auto", chunk: int = parallel.DEFAULT_CHUNK, smooth_quantizer: bool = True,
              time_budget: float | None = None, requirements_from: int = 0, risk_from: int = 0,
-             prune_at: int = 0, explore: int = 0, explore_sigma: float = 0.3, stress: Realizations | None = None,
+             prune_at: int = 0, explore: int = 0, explore_sigma: float = 0.3, explore_islands: int = 1,
+             stress: Realizations | None = None,
              scenarios: Realizations | None = None, log=None) -> TuneResult:
     """Tune `gains0` (a NamedTuple of scalar gains) by gradient descent on `objective`.
 
@@ -570,6 +572,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         first stage's training risk (the mean before risk_from; requirements not included), forward
         only, before the gradient: its best point replaces gains0 as the restarts' centre (0: none).
         Its seconds count in time_budget and the history's elapsed; a resumed run does not repeat it.
+        explore_islands: N searches share the first half of those generations, the best runs the rest
+        (explore.explore; 1: a single search).
       prune_at: after this many iterations (0: never) the worse half of the restarts (ordered by
         their own best validation, as the selection orders them) stop; their rollouts are no longer
         computed, so each later iteration costs half as much. Once only: a second halving picked
@@ -611,6 +615,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     _check_int("risk_from", risk_from, 0)
     _check_int("prune_at", prune_at, 0)
     _check_int("explore", explore, 0)
+    _check_int("explore_islands", explore_islands, 1)
     if stages is None:
         _check_int("iterations", iterations, 1)
         stages = ((config, iterations),)
@@ -712,7 +717,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     if explore and not resuming:
         z0, explored = _explore(z0, transforms, static_tr, explore_set, stages[0][0], objective,
                                 risk if risk_from == 0 else parse_risk("mean"), mesh, chunk, explore, explore_sigma,
-                                seed, log)
+                                seed, log, explore_islands)
     # the loop's bookkeeping (restart selection, step rejection) is on the host in numpy: no small
     # eager XLA programs to compile in every process
     z = jax.tree.map(np.asarray, restart_starts(z0, transforms, R, float(spread), seed))
@@ -731,7 +736,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     meta = fingerprint(gains0, plant, [repr(c) for c, _ in stages], specs, objective, train, val, freeze, bounds,
                        clip_norm, patience, validate_every, rollout_checkpoint, opt_state,
                        learning_rate if optimizer is None else None)
-    meta.update(explore=int(explore), explore_sigma=float(explore_sigma))
+    meta.update(explore=int(explore), explore_sigma=float(explore_sigma), explore_islands=int(explore_islands))
     meta.update(risk=str(risk), requirements=[str(r) for r in reqs], quantile=float(quantile), rho=float(rho),
                 restarts=R, spread=float(spread), val_config=repr(val_config), chunk=chunk,
                 smooth_quantizer=bool(smooth_quantizer),

@@ -33,7 +33,7 @@ DEFAULTS = dict(
     risk="mean", require=(), require_quantile=0.99, restarts=4, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
     penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="gn", prune_at=10, explore=40,
-    startup_weight="auto", stress=0.01, repair=6, boundary=10,
+    islands=1, startup_weight="auto", stress=0.01, repair=6, boundary=10,
 )
 OPTIMIZERS = ("adam", "lbfgs", "gn")
 REPAIR_GAP = 1.05  # a stable pick validating more than this x the best's (unstable) starts a repair pass
@@ -198,7 +198,8 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         iterations run on the mean before a tail risk, cvar or worst, takes over from its optimum),
         prune_at (after this many iterations the worse half of the restarts stop; 0: never), explore
         (generations of CMA-ES on the training risk before the gradient, its best point the restarts'
-        centre; 0: none; tuning/explore.py), startup_weight ('auto' | W in [0, 1]: weight of the mean square error
+        centre; 0: none; tuning/explore.py), islands (CMA-ES searches sharing the first half of those
+        generations, the best then running the rest; 1: one search), startup_weight ('auto' | W in [0, 1]: weight of the mean square error
         before settle in the tracking term, objective.py; 'auto' = settle / duration, the start-up's
         share of the evaluation run, so the validation loss tracks its whole-run RMS; 0: not seen),
         stress (tail quantile q of the stress corners, every field of the spec at its q or 1 - q quantile,
@@ -270,7 +271,8 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         f"validation realizations over {cfg.duration:g} s; " + (f"Adam lr {o['lr']:g} (cosine decay)" if o["optimizer"] == "adam"
         else "Gauss-Newton" if o["optimizer"] == "gn" else f"L-BFGS, first step {o['lr']:g}") + f", {o['restarts']} "
         f"restart(s)" + (f" (halved after {o['prune_at']} iterations)" if o["prune_at"] and o["restarts"] > 1 else "")
-        + (f" around the best of {o['explore']} CMA-ES generations" if o["explore"] else "")
+        + (f" around the best of {o['explore']} CMA-ES generations"
+           + (f" ({o['islands']} islands)" if o["islands"] > 1 else "") if o["explore"] else "")
         + f", {n_dev} device(s)")
     t0 = time.perf_counter()
     from jaxslider.baseline import PID_SPECS
@@ -285,6 +287,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                    restarts=o["restarts"], spread=o["spread"], time_budget=o["budget"],
                    requirements_from=int(o["require_start"] * o["iterations"]) if reqs else 0,
                    risk_from=int(o["risk_start"] * o["iterations"]), prune_at=o["prune_at"], explore=o["explore"],
+                   explore_islands=o["islands"],
                    **common)
     h = res.history
     say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {time.perf_counter() - t0:.0f} s; "
@@ -694,7 +697,7 @@ def check_options(o: dict) -> None:
             raise ValueError(f"--{name.replace('_', '-')} = {v!r} must be an integer >= {low}")
     for name, low in (("realizations", 1), ("test_realizations", 0), ("iterations", 1), ("patience", 0),
                       ("final_iterations", 0), ("restarts", 1), ("block", 0), ("validate_every", 1),
-                      ("prune_at", 0), ("explore", 0), ("repair", 0), ("boundary", 0)):
+                      ("prune_at", 0), ("explore", 0), ("islands", 1), ("repair", 0), ("boundary", 0)):
         integer(name, low)
     if o["val_realizations"] is not None:
         integer("val_realizations", 1)

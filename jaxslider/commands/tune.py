@@ -58,7 +58,10 @@ def register(sub):
                    help="after K iterations the worse half of the restarts stop (default %(default)s; 0: never)")
     p.add_argument("--explore", type=int, default=d["explore"], metavar="G",
                    help="generations of CMA-ES (forward losses) before the gradient; its best point is the restarts' "
-                        "centre (default %(default)s: none)")
+                        "centre (default %(default)s; 0: none)")
+    p.add_argument("--islands", type=int, default=d["islands"], metavar="N",
+                   help="N CMA-ES searches share the first half of the generations, the best of them runs the rest "
+                        "(default %(default)s; 1: one search)")
     p.add_argument("--stress", type=float, default=d["stress"], metavar="Q",
                    help="stress corners, every field of the spec at its Q or 1 - Q quantile: the best validated gains "
                         "that fail none are selected, and reported on them (default %(default)s; 0: none)")
@@ -145,7 +148,7 @@ def run(args) -> int:
                    devices=args.devices, seed=args.seed, test_seed=args.test_seed, budget=args.budget,
                    grad_quantizer=args.grad_quantizer, validate_every=args.validate_every, penalty=args.penalty,
                    require_start=args.require_start, risk_start=args.risk_start,
-                   prune_at=args.prune_at, explore=args.explore, startup_weight=args.startup_weight,
+                   prune_at=args.prune_at, explore=args.explore, islands=args.islands, startup_weight=args.startup_weight,
                    stress=args.stress, repair=args.repair, boundary=args.boundary)
     from tuning.job import check_freeze, check_options
     check_freeze(freeze)
