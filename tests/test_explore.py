@@ -104,6 +104,9 @@ def test_the_history_figure_draws_the_cma_es_phase_before_iteration_0():
     (line,) = [ln for ln in fig.axes[0].get_lines() if ln.get_label().startswith("CMA-ES phase")]
     np.testing.assert_array_equal(line.get_xdata(), [-4, -3, -2, -1, 0])  # generation g at g - G
     np.testing.assert_array_equal(line.get_ydata(), [0.9, 0.8, 0.8, 0.4, 0.3])
+    (isl,) = [ln for ln in plot_history(h, explored={**rec, "islands": 3, "scout": 1}).axes[0].get_lines()
+              if ln.get_label().startswith("CMA-ES phase")]
+    assert isl.get_label() == "CMA-ES phase: best training risk (3 islands x 1 generations, then 3)"
     without = plot_history(h)
     assert not [ln for ln in without.axes[0].get_lines() if ln.get_label().startswith("CMA-ES")]
     # gains selected off the history (repair, boundary search): a line at their validation risk

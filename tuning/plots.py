@@ -47,9 +47,10 @@ def plot_history(history: History, path=None, free=None, title: str = "", explor
         a.axhline(selected[0], color="tab:red", lw=0.9, ls="--", label=f"selected: {selected[1]}")
     trace = (explored or {}).get("trace") or []
     if trace:
-        g = len(trace)
+        g, n, k = len(trace), explored.get("islands", 1), explored.get("scout", 0)
+        how = f"{n} islands x {k} generations, then {g - k}" if n > 1 and k else f"{g} generations"
         a.semilogy(np.arange(-g, 1), [explored["start_risk"], *trace], color="tab:green", lw=1.2,
-                   drawstyle="steps-post", label=f"CMA-ES phase: best training risk ({g} generations)")
+                   drawstyle="steps-post", label=f"CMA-ES phase: best training risk ({how})")
         a.axvline(0, color="tab:gray", lw=0.6, ls=":")
     a.set(xlabel="iteration" + (" (< 0: CMA-ES generations)" if trace else ""), ylabel="loss", title="(a) loss")
     a.legend(fontsize=8)
