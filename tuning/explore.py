@@ -10,10 +10,11 @@ optimum lies"); CMA-ES, forward losses only, finds it. The gradient tuner then s
 
 CMA-ES is the `cma` package's `CMAEvolutionStrategy(z0, sigma0)` drawing its normals from
 `numpy.random.RandomState(seed + 1).randn` (the numbers its own {'seed': seed + 1} would give, from
-a generator of the search's own: islands side by side must not share numpy's global one), default population (4 + 3 ln d), ask/tell; when it stops
-before its generations are done it restarts from its best point with twice the population
-(IPOP, up to 8x the default population). Its budget is a number of generations, not seconds, so the result is the same on every
-machine and number of devices (the losses are: `parallel.element_map`).
+a generator of the search's own: islands side by side must not share numpy's global one), default
+population (4 + 3 ln d), ask/tell; when it stops before its generations are done it restarts from
+its best point with twice the population (IPOP, up to 8x the default population). Its budget is a
+number of generations, not seconds, so the result is the same on every machine and number of
+devices (the losses are: `parallel.element_map`).
 
 Islands (`--islands N`, default 1): N independent searches from the same start share the first half
 of the generations (each (G // 2) // N, their candidates evaluated as one batch per generation); the
