@@ -6,9 +6,9 @@ against L-BFGS (`--optimizer lbfgs`) from the same start, on the problem of `jax
 The problem is `benchmarks/tune_vs_gradient_free.py`'s (`problem`): preset realistic, its default
 spec, 16 training realizations (seed 0), horizon 0.5 s, tune's objective (settle 0.05 s, start-up
 weight 'auto', chatter weight 0.1), risk mean, tune's free gains and box. The start (`--start cma`,
-default) is the best point of tune's 40 generations of CMA-ES (the hybrid's: `tuning.explore`,
-seed 0), or Table 1. From it, `tuning.tune` with one restart, no CMA-ES, no pruning, patience 0,
-no stress corners, no repair and no held-out set, once with each optimizer, for the same number of
+default) is the best point of tune's CMA-ES phase (the hybrid's: `tuning.explore`, its default
+generations and islands, seed 0), or Table 1. From it, `tuning.tune` with one restart, no CMA-ES,
+no pruning, patience 0, no stress corners, no repair and no held-out set, once with each optimizer, for the same number of
 iterations; each run's history gives the training risk against seconds (compilation included) and
 its best validation risk (16 realizations, 2 s, true quantiser: tune's selection criterion).
 
@@ -39,13 +39,15 @@ def main(argv=None):
     import numpy as np
 
     from tuning import autotune, parallel, tune
-    from tuning.explore import CMASearch, explore
+    from tuning.explore import explore, islands
+    from tuning.job import DEFAULTS
 
     log = T.log
     fwd = T.BatchLoss(P, T.smoothed(P["train"]), P["cfg_train"])
     z = np.asarray(T.z_vector(P), np.float64)
     if a.start == "cma":
-        row, rec = explore(lambda Z: fwd(Z)[0], CMASearch(list(z), s["seed"]), s["explore"], log=log)
+        row, rec = explore(lambda Z: fwd(Z)[0], islands(list(z), s["seed"], DEFAULTS["islands"]), s["explore"],
+                           log=log)
         z = np.asarray(row, np.float64)
         log(f"start: CMA-ES {s['explore']} generations, training risk {rec['best_risk']:.6g}")
     start = jax.tree.map(lambda x: jax.numpy.asarray(float(x[0]), jax.numpy.float64), fwd.gains([list(z)]))

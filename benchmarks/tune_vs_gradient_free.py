@@ -18,9 +18,9 @@ seed, N, TRAIN)`, N = `tuning.job.DEFAULTS['realizations']`, 16), quantiser repl
 
 Tuners:
     gradient  `tuning.tune(..., explore=0)`: the gradient alone, otherwise tune's defaults (Gauss-Newton,
-              4 restarts, 30 iterations, patience 20), no held-out evaluation of its own (test_realizations=0)
-    hybrid    `tuning.tune(...)`: its default 40 generations of CMA-ES (tuning/explore.py, as the cma tuner
-              below, on the same training loss), then the gradient tuner with its defaults from the
+              2 restarts, 40 iterations, patience 20), no held-out evaluation of its own (test_realizations=0)
+    hybrid    `tuning.tune(...)`: its default 60 generations of CMA-ES in 3 islands (tuning/explore.py, as the
+              cma tuner below, on the same training loss), then the gradient tuner with its defaults from the
               best point found, inside the same budget (`--explore G` sets the generations)
     cma       `tuning.explore.CMASearch`: `cma.CMAEvolutionStrategy(z0, 0.3, {'seed': seed + 1, 'verbose': -9})`, default
               population (4 + 3 ln 16 = 12), ask/tell; if it stops before the budget it restarts

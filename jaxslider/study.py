@@ -80,8 +80,9 @@ TUNE_OPTIONS = ("realizations", "iterations", "horizon", "risk", "lr", "restarts
 STUDY_EXPLORE = 0
 # the tuner the study's figures (docs/observers.md) were measured with: tune's default became Gauss-Newton,
 # 30 iterations, repair 20, after them (docs/tuning.md, "Gauss-Newton on the residuals"), the boundary
-# search (10 points, "The boundary search") and repair 6 ("A shorter repair") later; not yet measured here
-STUDY_TUNER = dict(optimizer="lbfgs", iterations=80, repair=40, boundary=0)
+# search (10 points, "The boundary search"), repair 6 ("A shorter repair") and 2 restarts of 40 iterations
+# after 3 CMA-ES islands ("Three islands by default") later; not yet measured here
+STUDY_TUNER = dict(optimizer="lbfgs", iterations=80, repair=40, boundary=0, restarts=4, islands=1)
 
 
 def parse_structures(raw) -> list[str]:

@@ -28,12 +28,12 @@ from .risk import parse_requirement, parse_risk, satisfied_fraction
 
 # Defaults of `jaxslider tune` (what fits in 5 minutes on a 2-core CPU, evaluation included)
 DEFAULTS = dict(
-    realizations=16, val_realizations=None, test_realizations=64, iterations=30, horizon=0.5,
+    realizations=16, val_realizations=None, test_realizations=64, iterations=40, horizon=0.5,
     final_horizon=None, final_iterations=0, settle=0.05, chatter_weight=0.1, lr=0.1, patience=20,
-    risk="mean", require=(), require_quantile=0.99, restarts=4, spread=0.5, devices="auto", seed=0,
+    risk="mean", require=(), require_quantile=0.99, restarts=2, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
-    penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="gn", prune_at=10, explore=40,
-    islands=1, startup_weight="auto", stress=0.01, repair=6, boundary=10,
+    penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="gn", prune_at=10, explore=60,
+    islands=3, startup_weight="auto", stress=0.01, repair=6, boundary=10,
 )
 OPTIMIZERS = ("adam", "lbfgs", "gn")
 REPAIR_GAP = 1.05  # a stable pick validating more than this x the best's (unstable) starts a repair pass

@@ -37,7 +37,7 @@ def register(sub):
     p.add_argument("--test-seed", type=int, metavar="N", help="seed of the held-out sample, as robustness --seed (default: --seed)")
     p.add_argument("--risk", default=d["risk"], metavar="mean|cvar:ALPHA|worst", help="risk minimised (default %(default)s)")
     p.add_argument("--horizon", type=float, default=d["horizon"], metavar="S", help="tuning rollout horizon [s] (default %(default)s)")
-    p.add_argument("--restarts", type=int, default=d["restarts"], metavar="N", help="starting points per structure (default %(default)s)")
+    p.add_argument("--restarts", type=int, default=STUDY_TUNER["restarts"], metavar="N", help="starting points per structure (default %(default)s)")
     p.add_argument("--warm-start", action="store_true",
                    help="tune smc-nocomp first and start every other SMC structure from its tuned loop gains "
                         "(the observer added to the best uncompensated loop)")

@@ -61,7 +61,7 @@ def register(sub):
                         "centre (default %(default)s; 0: none)")
     p.add_argument("--islands", type=int, default=d["islands"], metavar="N",
                    help="N CMA-ES searches share the first half of the generations, the best of them runs the rest "
-                        "(default %(default)s; 1: one search; measured: --islands 3 --explore 60, docs/tuning.md)")
+                        "(default %(default)s; 1: one search, which stalls for 3 of 10 seeds; docs/tuning.md)")
     p.add_argument("--stress", type=float, default=d["stress"], metavar="Q",
                    help="stress corners, every field of the spec at its Q or 1 - Q quantile: the best validated gains "
                         "that fail none are selected, and reported on them (default %(default)s; 0: none)")
