@@ -1,7 +1,7 @@
 """Does the CMA-ES phase find the good valley for every seed? The explore phase of `jaxslider tune`
 alone, for several seeds, with one search or with islands.
 
-    python benchmarks/explore_seeds.py [--islands 3] [--generations 40] [--seeds 0 1 2 ...] [--preset realistic]
+    python benchmarks/explore_seeds.py [--islands 3] [--generations 60] [--seeds 0 1 2 ...] [--preset realistic] [--sigma 0.3]
 
 For each seed: the tuner's own `_explore` (tuning/autotune.py, tuning/explore.py) on that seed's 16
 training realizations of the preset's default spec (smoothed quantiser, 0.5 s horizon, the default
@@ -26,9 +26,10 @@ DEFAULT_SEEDS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9)
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--islands", type=int, default=3)
-    ap.add_argument("--generations", type=int, default=40)
+    ap.add_argument("--generations", type=int, default=60)
     ap.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS))
     ap.add_argument("--preset", default="realistic")
+    ap.add_argument("--sigma", type=float, default=None, help="initial step [z units] (default: tune's, CMA_SIGMA0)")
     a = ap.parse_args(argv)
     parallel.request_cpu_devices("auto")
     import jax
@@ -57,7 +58,7 @@ def main(argv=None) -> None:
         t0 = time.perf_counter()
         zb, rec = at._explore(at.to_unconstrained(start, transforms), transforms, tuple(transforms.items()), real,
                               horizon, obj, parse_risk("mean"), mesh, parallel.DEFAULT_CHUNK, a.generations,
-                              CMA_SIGMA0, seed, None, a.islands)
+                              CMA_SIGMA0 if a.sigma is None else a.sigma, seed, None, a.islands)
         tr = rec["trace"]
         g = at.from_unconstrained(zb, dict(transforms))
         isl = (f"; islands {', '.join(f'{v:.4g}' for v in rec['island_risks'])}, kept {rec['island']}"

@@ -125,8 +125,9 @@ def test_the_step_solves_a_quadratic_and_holds_a_bound_the_gradient_pushes_again
 
 def test_tune_with_gauss_newton_lowers_the_loss_and_reports_its_optimizer(capsys):
     from tuning import tune
-    rep = tune("realistic", optimizer="gn", iterations=4, restarts=2, explore=0, duration=0.05, horizon=0.03,
-               settle=0.01, realizations=2, val_realizations=2, test_realizations=2, stress=0, repair=0,
+    # test_tuning.py's CLI_TUNE problem: its programs are in the run's cache when that file ran first
+    rep = tune("realistic", optimizer="gn", iterations=4, restarts=2, explore=0, duration=0.03, horizon=0.02,
+               settle=0.005, realizations=2, val_realizations=2, test_realizations=2, stress=0, repair=0,
                progress=False, checkpoint_dir=None)
     h = rep.result.history
     assert "Gauss-Newton" in capsys.readouterr().out

@@ -12,8 +12,10 @@ from jaxslider import cli
 from jaxslider.study import STRUCTURES, parse_structures, study
 from test_bad_input import refused
 
+# optimizer: Gauss-Newton rather than the study's L-BFGS (STUDY_TUNER), which compiles a reverse-mode
+# gradient: the fixture 49 s -> 36 s alone; L-BFGS has its own tests (test_lbfgs.py, test_robust_tuning.py)
 SMALL = dict(budget=None, iterations=2, horizon=0.02, settle=0.005, duration=0.04, realizations=2, restarts=1,
-             test_realizations=4, progress=False, log=None, repair=0)  # repair: tests/test_stress.py
+             test_realizations=4, progress=False, log=None, repair=0, optimizer="gn")  # repair: tests/test_stress.py
 
 
 @pytest.fixture(scope="module")

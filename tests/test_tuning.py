@@ -382,7 +382,7 @@ def test_tune_bad_input_is_one_line_exit_2(tmp_path, capsys, args, pattern):
 # compilation cache (tests/conftest.py). A requirement's bound is not compiled in: any max_error bound
 # runs the programs of the unmet-requirement test.
 CLI_TUNE = ["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "2",
-            "--test-realizations", "2", "--no-progress", "--repair", "0"]  # repair: test_stress.py
+            "--test-realizations", "2", "--no-progress", "--repair", "0", "--explore", "6"]  # repair: test_stress.py
 
 
 def test_tune_command_writes_gains_plot_and_resumes(tmp_path, capsys):
@@ -526,8 +526,9 @@ def test_without_a_held_out_set_the_report_compares_the_tuned_gains_with_the_sta
     selection's is higher. Oracle: the tuner's own record of the start, restart 0 at iteration 0 (Table 1,
     no CMA-ES phase), computed by the training loop's validation."""
     from tuning.job import held_out_warnings, tune
-    rep = tune("realistic", **{**TINY, "test_realizations": 0, "val_realizations": 2, "restarts": 1, "explore": 0,
-                               "stress": 0})
+    # CLI_TUNE's problem (0.02 s horizon, 2 + 2 realizations, 2 restarts): its programs are in the run's cache
+    rep = tune("realistic", **{**TINY, "horizon": 0.02, "duration": 0.03, "realizations": 2, "val_realizations": 2,
+                               "test_realizations": 0, "restarts": 2, "explore": 0, "stress": 0})
     t = rep.report["tuning"]
     assert rep.report["held_out"] is None
     assert t["start_validation_risk"] == pytest.approx(float(rep.result.history.val_loss_all[0, 0]), rel=1e-12)

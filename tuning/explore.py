@@ -16,15 +16,14 @@ its best point with twice the population (IPOP, up to 8x the default population)
 number of generations, not seconds, so the result is the same on every machine and number of
 devices (the losses are: `parallel.element_map`).
 
-Islands (`--islands N`, default 1): N independent searches from the same start share the first half
+Islands (`--islands N`, default 3): N independent searches from the same start share the first half
 of the generations (each (G // 2) // N, their candidates evaluated as one batch per generation); the
 one of least risk then runs the rest alone. Why: one search decides its basin within ~10
-generations, and from Table 1 3 of 10 seeds of the default ended in a valley with the switching term
-off (gamma2 or K2 at its floor, training risk 0.016-0.018 against 0.003-0.005; seed 2's tuned gains
-then tracked 11x worse held out than seed 0's). Measured (docs/tuning.md, "A seed that stalls"): 2
-islands stall for 2 of the same 10 seeds; 3 islands with 60 generations for 1, but they take the
-default command past its 5 minutes, so the default stays 1. With N = 1 the search is the single
-one, bit for bit.
+generations, and from Table 1 3 of 10 seeds of a single search ended in a valley with the switching
+term off (gamma2 or K2 at its floor, training risk 0.016-0.018 against 0.003-0.005; seed 2's tuned
+gains then tracked 11x worse held out than seed 0's). Measured (docs/tuning.md, "Three islands by
+default"): 3 islands with 60 generations stall for 1 of the same 10 seeds. With N = 1 the search is
+the single one, bit for bit.
 """
 from __future__ import annotations
 

@@ -24,7 +24,7 @@ def plot_history(history: History, path=None, free=None, title: str = "", explor
     import matplotlib.pyplot as plt  # no backend switch: a notebook keeps showing figures
 
     it = np.asarray(history.iteration)
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4.5), constrained_layout=True)
+    fig, ax = plt.subplots(1, 3, figsize=(15, 6), constrained_layout=True)
     a = ax[0]
     a.semilogy(it, history.train_loss, color="tab:blue", lw=1.2, label="training")
     v = np.asarray(history.val_loss)
@@ -53,7 +53,7 @@ def plot_history(history: History, path=None, free=None, title: str = "", explor
                    drawstyle="steps-post", label=f"CMA-ES phase: best training risk ({how})")
         a.axvline(0, color="tab:gray", lw=0.6, ls=":")
     a.set(xlabel="iteration" + (" (< 0: CMA-ES generations)" if trace else ""), ylabel="loss", title="(a) loss")
-    a.legend(fontsize=8)
+    a.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16))  # below: inside it hid the traces
     a = ax[1]
     names = free if free is not None else [k for k, x in history.gains.items() if len(x) and np.ptp(x) > 0]
     cmap = plt.get_cmap("tab20")
@@ -64,7 +64,7 @@ def plot_history(history: History, path=None, free=None, title: str = "", explor
         a.semilogy(it, np.abs(x / x[0]), lw=1.0, color=cmap(j % 20), label=name)
     a.set(xlabel="iteration", ylabel="gain / start", title="(b) tuned gains, relative to the start")
     if names:
-        a.legend(fontsize=7, ncol=2)
+        a.legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.16))
     a = ax[2]
     a.semilogy(it, np.maximum(np.asarray(history.grad_norm), 1e-300), color="tab:gray", lw=1.0)
     a.set(xlabel="iteration", ylabel="|grad_z loss|", title="(c) gradient norm (unconstrained coordinates)")
