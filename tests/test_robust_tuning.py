@@ -19,8 +19,8 @@ from jaxslider import get_preset, uncertainty
 from tuning.autotune import autotune
 from tuning.objective import Objective, batch_terms, smooth_quantiser
 from tuning.realizations import Realizations, realization_set
-from tuning.risk import (Requirement, constraint_value, parse_requirement, parse_risk, quantile_weights, risk_value,
-                         risk_weights, satisfied_fraction)
+from tuning.risk import (Requirement, constraint_value, miss_bound, parse_requirement, parse_risk, quantile_weights,
+                         realizations_to_check, risk_value, risk_weights, satisfied_fraction)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -83,6 +83,33 @@ def test_requirements_parse_and_count_the_realizations_that_meet_them():
     for bad in ("max_error<80e-9", "speed<=1", "rms<=-1", "rms<=inf", "rms<="):
         with pytest.raises(ValueError, match="requirement"):
             parse_requirement(bad)
+
+
+@pytest.mark.parametrize("n", [1, 2, 16, 64, 299])
+def test_miss_bound_is_the_clopper_pearson_bound_for_no_failure(n):
+    """Oracle: scipy's binomial distribution. At p = miss_bound(n), all n realizations meet a requirement
+    with probability 5 %; scipy's beta quantile (the Clopper-Pearson upper limit for 0 of n) is the same p."""
+    from scipy import stats
+    p = miss_bound(n)
+    assert stats.binom.pmf(0, n, p) == pytest.approx(0.05, rel=1e-10)
+    assert p == pytest.approx(stats.beta.ppf(0.95, 1, n), rel=1e-10)
+
+
+@pytest.mark.parametrize("q,n", [(0.9, 29), (0.95, 59), (0.99, 299)])  # the "rule of three", n ~ 3 / (1 - q)
+def test_realizations_to_check_is_the_least_n_that_shows_the_quantile(q, n):
+    assert realizations_to_check(q) == n and miss_bound(n) <= 1 - q < miss_bound(n - 1)
+    assert realizations_to_check(1.0) == float("inf")
+
+
+def test_a_requirement_held_on_validation_and_missed_held_out_says_the_validation_set_is_too_small():
+    from tuning.job import validation_gap
+    q = dict(requirement="max_error<=1e-08", quantile=0.99, met=False, validation_c=-0.422, held_out_fraction=0.984)
+    text = validation_gap(q, 16)
+    assert "holds on the 16 validation realizations (their 99th percentile 6.56e-09 m)" in text, text
+    assert "too few to show 0.99 of plants (299 would)" in text, text
+    # met, missed on validation too, or no held-out set: nothing to add
+    for other in (dict(met=True), dict(validation_c=0.1), dict(held_out_fraction=None)):
+        assert validation_gap({**q, **other}, 16) == ""
 
 
 # ------------------------------------------------------------------------------------------------

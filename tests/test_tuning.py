@@ -421,6 +421,8 @@ def test_an_unmet_requirement_exits_3_and_still_writes_the_best_gains(tmp_path, 
                "--report", str(report)])
     text = capsys.readouterr().out
     assert rc == 3 and "requirement max_error<=1e-12 not met" in text, text
+    # 2 validation realizations cannot show 0.99 of plants: said before tuning (tuning/risk.py, miss_bound)
+    assert "note: the requirements act through 2 validation realizations: all 2 meeting one leaves up to 78% of " in text
     assert out.exists() and report.exists()
     rep = _json.loads(report.read_text())
     req = rep["requirements"][0]

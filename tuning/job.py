@@ -24,7 +24,8 @@ from typing import NamedTuple
 import numpy as np
 
 from . import parallel
-from .risk import parse_requirement, parse_risk, satisfied_fraction
+from .risk import (CHECK_CONFIDENCE, miss_bound, parse_requirement, parse_risk, realizations_to_check,
+                   satisfied_fraction)
 
 # Defaults of `jaxslider tune` (what fits in 5 minutes on a 2-core CPU, evaluation included)
 DEFAULTS = dict(
@@ -262,6 +263,12 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     if risk.kind == "cvar" and (1 - risk.alpha) * n_train < 1.5:
         say(f"note: risk {risk} over {n_train} training realizations averages {risk.tail(n_train):.2g} of them "
             f"(as 'worst'); use at least {math.ceil(1.5 / (1 - risk.alpha))} realizations for a tail mean")
+    if reqs and n_val < realizations_to_check(o["require_quantile"]):
+        say(f"note: the requirements act through {n_val} validation realizations: all {n_val} meeting one leaves up to "
+            f"{miss_bound(n_val):.0%} of plants missing it ({100 * CHECK_CONFIDENCE:g} % confidence), not "
+            f"{1 - o['require_quantile']:.2g}; the held-out set is the check" + (
+                f" (--val-realizations {realizations_to_check(o['require_quantile'])} would show "
+                f"{o['require_quantile']:g} of plants)" if o["require_quantile"] < 1 else ""))
     free = [n for n in type(gains0)._fields if n not in freeze]
     say(f"{where}: tuning {len(free)} gains (frozen: {', '.join(freeze) or 'none'}) on {n_train} training "
         f"realizations of the {'given' if spec is not default_spec_for(_namespace(preset, stage)) else 'default'} uncertainty "
@@ -561,10 +568,21 @@ def format_report(rep: TuneReport) -> str:
         where = (f"held out: {q['held_out_fraction']:.3f} of realizations meet it, their {100 * q['quantile']:g}th "
                  f"percentile {q['held_out_value']:.3g}" if q["held_out_fraction"] is not None else "no held-out set")
         lines.append(f"requirement {q['requirement']} on {q['quantile']:.3g} of plants: {met} ({where}; "
-                     f"validation c = {q['validation_c']:+.3g})")
+                     f"validation c = {q['validation_c']:+.3g})" + validation_gap(q, r["tuning"]["validation_realizations"]))
     lines.append(f"(tuning {r['tuning']['seconds']:.0f} s, evaluation {r['evaluation_seconds']:.0f} s; RMS of y - r "
                  f"after one period as in jaxslider robustness; requirements after {r['options']['settle']:g} s)")
     return "\n".join(lines)
+
+
+def validation_gap(q: dict, n_val: int) -> str:
+    """'' unless requirement q (a report entry) holds on the validation realizations and not held out: then
+    why (n_val too few to show its quantile, `realizations_to_check`) and what it gives there."""
+    if q["met"] or q["held_out_fraction"] is None or not q["validation_c"] <= 0:
+        return ""
+    r = parse_requirement(q["requirement"])
+    return (f"; it holds on the {n_val} validation realizations (their {100 * q['quantile']:g}th percentile "
+            f"{r.bound * math.exp(q['validation_c']):.3g} {r.unit}), too few to show {q['quantile']:g} of plants "
+            f"({realizations_to_check(q['quantile'])} would): ask a tighter bound or more --val-realizations")
 
 
 COMMON_MIN = 8

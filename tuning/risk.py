@@ -166,3 +166,20 @@ def satisfied_fraction(g: np.ndarray, req: Requirement) -> float:
     """Fraction of realizations whose metric meets the bound (non-finite values fail)."""
     g = np.asarray(g, np.float64)
     return float(np.mean(np.isfinite(g) & (g <= req.bound))) if g.size else math.nan
+
+
+CHECK_CONFIDENCE = 0.95  # of the statements below on what n realizations that all meet a requirement show
+
+
+def miss_bound(n: int, confidence: float = CHECK_CONFIDENCE) -> float:
+    """The largest fraction of plants missing a requirement that n realizations all meeting it leave open:
+    the one-sided Clopper-Pearson upper bound for 0 failures in n draws, 1 - (1 - confidence)^(1/n)
+    (p such that all n pass with probability 1 - confidence). 16 realizations: 0.17."""
+    return 1.0 - (1.0 - confidence) ** (1.0 / n)
+
+
+def realizations_to_check(q: float, confidence: float = CHECK_CONFIDENCE) -> int:
+    """The fewest realizations, all meeting a requirement, that show it holds on a fraction q of plants at
+    `confidence`: the least n with miss_bound(n) <= 1 - q, ceil(ln(1 - confidence) / ln(q)). 0.99: 299;
+    q = 1 (every plant): no finite number, math.inf."""
+    return math.inf if q >= 1.0 else math.ceil(math.log(1.0 - confidence) / math.log(q) - 1e-9)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 
-from tuning.job import DEFAULTS, EXIT_INFEASIBLE, OPTIMIZERS
+from tuning.job import DEFAULTS, EXIT_INFEASIBLE, OPTIMIZERS, validation_gap
 
 from .common import add_setup_args
 
@@ -205,7 +205,8 @@ def run(args) -> int:
     if unmet:
         q = unmet[0]
         where = (f"{q['held_out_fraction']:.3f} of the held-out realizations meet it (asked: {q['quantile']:g}); the "
-                 f"best value at that quantile is {q['held_out_value']:.3g}" if q["held_out_fraction"] is not None
+                 f"tuned gains' value at that quantile is {q['held_out_value']:.3g}"
+                 + validation_gap(q, t["validation_realizations"]) if q["held_out_fraction"] is not None
                  else f"on validation c = {q['validation_c']:+.3g} (> 0)")
         print(f"jaxslider tune: requirement {q['requirement']} not met: {where}; the best gains found were written",
               flush=True)
