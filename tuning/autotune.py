@@ -66,6 +66,7 @@ import optax
 from jaxslider.gains import GAIN_SPECS
 from jaxslider.ranges import Range
 
+from .explore import CMA_SIGMA0
 from .checkpoint import (CHECKPOINT_FILE, HIST_SCALARS, empty_history, fingerprint, gains_dict,
                          load_checkpoint, save_checkpoint)
 from . import parallel
@@ -539,7 +540,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
              rho: float = 1.0, restarts: int = 1, spread: float = 0.5, stages=None, val_config=None,
              devices="auto", chunk: int = parallel.DEFAULT_CHUNK, smooth_quantizer: bool = True,
              time_budget: float | None = None, requirements_from: int = 0, risk_from: int = 0,
-             prune_at: int = 0, explore: int = 0, explore_sigma: float = 0.3, explore_islands: int = 1,
+             prune_at: int = 0, explore: int = 0, explore_sigma: float = CMA_SIGMA0, explore_islands: int = 1,
              stress: Realizations | None = None,
              scenarios: Realizations | None = None, log=None) -> TuneResult:
     """Tune `gains0` (a NamedTuple of scalar gains) by gradient descent on `objective`.
