@@ -22,7 +22,8 @@ Tuners:
     hybrid    `tuning.tune(...)`: its default 60 generations of CMA-ES in 3 islands (tuning/explore.py, as the
               cma tuner below, on the same training loss), then the gradient tuner with its defaults from the
               best point found, inside the same budget (`--explore G` sets the generations)
-    cma       `tuning.explore.CMASearch`: `cma.CMAEvolutionStrategy(z0, 0.3, {'seed': seed + 1, 'verbose': -9})`, default
+    cma       `tuning.explore.CMASearch`: `cma.CMAEvolutionStrategy(z0, 0.3, {'seed': seed + 1, 'verbose': -9})` (0.3:
+              `--cma-sigma`), default
               population (4 + 3 ln 16 = 12), ask/tell; if it stops before the budget it restarts
               from its best point with twice the population (IPOP) -- cma's seed 0 means "the clock",
               hence seed + 1
@@ -81,6 +82,7 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 TUNERS = ("gradient", "hybrid", "cma", "optuna")
+CMA_BASELINE_SIGMA0 = 0.3  # the cma tuner's initial step [z units]: every CMA-ES row of docs/tuning.md
 PRESET = "realistic"
 # the problem of `jaxslider tune`'s defaults (tuning.job.DEFAULTS: 16 realizations, 0.5 s, settle 0.05 s,
 # chatter weight 0.1, risk mean); --quick: a smoke run that finishes in seconds
@@ -347,7 +349,7 @@ def run_gradient_free(name: str, s: dict, budget: float) -> dict:
     z0 = z_vector(P)
     if name == "cma":
         from tuning.explore import CMASearch
-        search = CMASearch(z0, s.get("tuner_seed", s["seed"]))
+        search = CMASearch(z0, s.get("tuner_seed", s["seed"]), s.get("cma_sigma", CMA_BASELINE_SIGMA0))
     else:  # candidates per batch: enough to fill one group of devices x chunk elements
         search = OptunaSearch(z0, s.get("tuner_seed", s["seed"]), list(P["free"]), max(1, -(-fwd.mesh.devices.size * fwd.chunk // fwd.B)))
     st = dict(evals=0, validations=0, steps=0, best_train=math.inf, best_row=None, validated=True, since=0,
@@ -610,6 +612,9 @@ def parse_args(argv):
                    help="the gradient tuner's --boundary (tune's boundary search; default tune's, 0: none)")
     p.add_argument("--stress", type=float, default=None, metavar="Q",
                    help="stress corners of every tuner's selection, as tune --stress (default: tune's, 0.01; 0: none)")
+    p.add_argument("--cma-sigma", type=float, default=CMA_BASELINE_SIGMA0, metavar="S",
+                   help=f"the cma tuner's initial step [z units] (default {CMA_BASELINE_SIGMA0}, as measured in docs/tuning.md; "
+                        "tune's own CMA-ES phase takes tuning.explore.CMA_SIGMA0)")
     p.add_argument("--tuner-seed", type=int, default=None, metavar="K",
                    help="seed of the gradient-free optimisers (default --seed; the problem stays --seed's)")
     p.add_argument("--scan-corners", action="store_true",
@@ -669,7 +674,8 @@ def parse_args(argv):
                       test_seed=a.test_seed, held_out=held, devices=a.devices, quick=a.quick,
                       explore=pick("explore") if a.explore is None else a.explore,
                       stress=d.get("stress", 0) if a.stress is None else a.stress,
-                      tuner_seed=a.seed if a.tuner_seed is None else a.tuner_seed, scan_corners=a.scan_corners)
+                      tuner_seed=a.seed if a.tuner_seed is None else a.tuner_seed, scan_corners=a.scan_corners,
+                      cma_sigma=a.cma_sigma)
     return a
 
 
@@ -742,7 +748,7 @@ def main(argv=None) -> int:
         doc = dict(format="jaxslider.bench-tuners/1", command=cmd, argv=argv, machine=mach, settings=s,
                    budget_s=T, budget_mode="auto" if a.budget_value == "auto" else "given", cost=cost,
                    tuners=results, held_out=held, ratios=rat,
-                   constants=dict(cma_sigma0=__import__("tuning.explore").explore.CMA_SIGMA0,
+                   constants=dict(cma_sigma0=s["cma_sigma"], explore_sigma0=__import__("tuning.explore").explore.CMA_SIGMA0,
                                   explore_generations=s["explore"], optuna_box=OPTUNA_BOX, validate_every=VALIDATE_EVERY,
                                   tune_defaults={k: (list(v) if isinstance(v, tuple) else v)
                                                  for k, v in tune_defaults().items()}))
