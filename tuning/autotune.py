@@ -66,9 +66,9 @@ import optax
 from jaxslider.gains import GAIN_SPECS
 from jaxslider.ranges import Range
 
-from .explore import CMA_SIGMA0
 from .checkpoint import (CHECKPOINT_FILE, HIST_SCALARS, empty_history, fingerprint, gains_dict,
                          load_checkpoint, save_checkpoint)
+from .explore import CMA_SIGMA0
 from . import parallel
 from .gauss_newton import GaussNewton, gn_step, held, realization_gn
 from .lbfgs import LBFGSState, forget_gradient

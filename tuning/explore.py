@@ -22,8 +22,8 @@ one of least risk then runs the rest alone. Why: one search decides its basin wi
 generations, and from Table 1 3 of 10 seeds of a single search ended in a valley with the switching
 term off (gamma2 or K2 at its floor, training risk 0.016-0.018 against 0.003-0.005; seed 2's tuned
 gains then tracked 11x worse held out than seed 0's). Measured (docs/tuning.md, "Three islands by
-default"): 3 islands with 60 generations stall for 1 of the same 10 seeds. With N = 1 the search is
-the single one, bit for bit.
+default"): 3 islands with 60 generations stall for 1 of the same 10 seeds at sigma0 = 0.3, none at the
+default 1.0 ("A wider first step"). With N = 1 the search is the single one, bit for bit.
 """
 from __future__ import annotations
 
@@ -32,7 +32,9 @@ import time
 
 import numpy as np
 
-CMA_SIGMA0 = 0.3  # initial step [z units]: exp(0.3) = 1.35x on a log-coordinate gain
+CMA_SIGMA0 = 1.0  # initial step [z units]: exp(1) = 2.7x on a log-coordinate gain. 0.3 (until 2026-12-24) left an
+# island in the switching-off valley about half the time (16 of 30 islands above 0.01 at the choice), all three for
+# 1 of 10 seeds; with 1.0, 3 of 30 islands and no seed (docs/tuning.md, "A wider first step")
 MAX_POPULATION_FACTOR = 8  # IPOP doubles the population at most to this multiple of the default (a flat
 # loss, every candidate diverged, makes cma stop at once: unbounded doubling would never end)
 
