@@ -22,8 +22,8 @@ Tuners:
     hybrid    `tuning.tune(...)`: its default 60 generations of CMA-ES in 3 islands (tuning/explore.py, as the
               cma tuner below, on the same training loss), then the gradient tuner with its defaults from the
               best point found, inside the same budget (`--explore G` sets the generations)
-    cma       `tuning.explore.CMASearch`: `cma.CMAEvolutionStrategy(z0, 0.3, {'seed': seed + 1, 'verbose': -9})` (0.3:
-              `--cma-sigma`), default
+    cma       `tuning.explore.CMASearch`: `cma.CMAEvolutionStrategy(z0, sigma0, {'seed': seed + 1, 'verbose': -9})`
+              (sigma0: `--cma-sigma`, default tune's own CMA_SIGMA0 = 1.0; 0.3 until 2026-12-24), default
               population (4 + 3 ln 16 = 12), ask/tell; if it stops before the budget it restarts
               from its best point with twice the population (IPOP) -- cma's seed 0 means "the clock",
               hence seed + 1
@@ -82,7 +82,6 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 TUNERS = ("gradient", "hybrid", "cma", "optuna")
-CMA_BASELINE_SIGMA0 = 0.3  # the cma tuner's initial step [z units]: every CMA-ES row of docs/tuning.md
 PRESET = "realistic"
 # the problem of `jaxslider tune`'s defaults (tuning.job.DEFAULTS: 16 realizations, 0.5 s, settle 0.05 s,
 # chatter weight 0.1, risk mean); --quick: a smoke run that finishes in seconds
@@ -349,7 +348,7 @@ def run_gradient_free(name: str, s: dict, budget: float) -> dict:
     z0 = z_vector(P)
     if name == "cma":
         from tuning.explore import CMASearch
-        search = CMASearch(z0, s.get("tuner_seed", s["seed"]), s.get("cma_sigma", CMA_BASELINE_SIGMA0))
+        search = CMASearch(z0, s.get("tuner_seed", s["seed"]), s["cma_sigma"])
     else:  # candidates per batch: enough to fill one group of devices x chunk elements
         search = OptunaSearch(z0, s.get("tuner_seed", s["seed"]), list(P["free"]), max(1, -(-fwd.mesh.devices.size * fwd.chunk // fwd.B)))
     st = dict(evals=0, validations=0, steps=0, best_train=math.inf, best_row=None, validated=True, since=0,
@@ -612,9 +611,9 @@ def parse_args(argv):
                    help="the gradient tuner's --boundary (tune's boundary search; default tune's, 0: none)")
     p.add_argument("--stress", type=float, default=None, metavar="Q",
                    help="stress corners of every tuner's selection, as tune --stress (default: tune's, 0.01; 0: none)")
-    p.add_argument("--cma-sigma", type=float, default=CMA_BASELINE_SIGMA0, metavar="S",
-                   help=f"the cma tuner's initial step [z units] (default {CMA_BASELINE_SIGMA0}, as measured in docs/tuning.md; "
-                        "tune's own CMA-ES phase takes tuning.explore.CMA_SIGMA0)")
+    p.add_argument("--cma-sigma", type=float, default=None, metavar="S",
+                   help="the cma tuner's initial step [z units] (default: that of tune's own CMA-ES phase, "
+                        "tuning.explore.CMA_SIGMA0, 1.0; the CMA-ES rows of docs/tuning.md before 2026-12-24 night: 0.3)")
     p.add_argument("--tuner-seed", type=int, default=None, metavar="K",
                    help="seed of the gradient-free optimisers (default --seed; the problem stays --seed's)")
     p.add_argument("--scan-corners", action="store_true",
@@ -675,7 +674,7 @@ def parse_args(argv):
                       explore=pick("explore") if a.explore is None else a.explore,
                       stress=d.get("stress", 0) if a.stress is None else a.stress,
                       tuner_seed=a.seed if a.tuner_seed is None else a.tuner_seed, scan_corners=a.scan_corners,
-                      cma_sigma=a.cma_sigma)
+                      cma_sigma=__import__("tuning.explore").explore.CMA_SIGMA0 if a.cma_sigma is None else a.cma_sigma)
     return a
 
 
