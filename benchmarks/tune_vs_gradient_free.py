@@ -55,7 +55,8 @@ selected gains fail a stress corner of the spec (|u| > u_max or diverged), the f
 candidate in that order that fails none (`autotune._stress_pick`; its seconds count). `--scan-corners`
 then runs every validated point of a gradient-free tuner on the corners (outside its budget) and holds
 out the best-ranked stable one as well, if the walk missed it: how much of a comparison hangs on the
-walk. `--tuner-seed K` changes the gradient-free optimisers' seeds and not the problem's.
+walk. `--tuner-seed K` changes the search's seeds and not the problem's: the gradient-free optimisers', and
+the hybrid's CMA-ES phase and restarts (`tune(search_seed=K)`).
 
 Loss evaluations are counted in forward-equivalents: one = the training loss of one candidate
 (N realizations, 0.5 s, forward). The gradient worker measures, after its run and outside the
@@ -251,7 +252,7 @@ def run_gradient(s: dict, budget, explore: int = 0) -> dict:
                horizon=s["horizon"], settle=s["settle"], chatter_weight=s["chatter_weight"], test_realizations=0,
                startup_weight=s.get("startup_weight", 0.0),
                devices=s["devices"], budget=None if budget is None else float(budget), explore=explore, progress=False,
-               stress=s.get("stress", 0), boundary=s.get("boundary", 0), log=log)
+               stress=s.get("stress", 0), boundary=s.get("boundary", 0), search_seed=s.get("tuner_seed"), log=log)
     h, rep = res.result.history, res.report
     n_it = int(len(h.iteration))
     # a gradient (and a validation) per running restart and iteration: NaN marks a pruned restart
@@ -615,7 +616,8 @@ def parse_args(argv):
                    help="the cma tuner's initial step [z units] (default: that of tune's own CMA-ES phase, "
                         "tuning.explore.CMA_SIGMA0, 1.0; the CMA-ES rows of docs/tuning.md before 2026-12-24 night: 0.3)")
     p.add_argument("--tuner-seed", type=int, default=None, metavar="K",
-                   help="seed of the gradient-free optimisers (default --seed; the problem stays --seed's)")
+                   help="seed of the searches: the gradient-free optimisers, the hybrid's CMA-ES phase and restarts "
+                        "(default --seed; the problem stays --seed's)")
     p.add_argument("--scan-corners", action="store_true",
                    help="after a gradient-free run (outside its budget): every validated point on the stress corners; "
                         "the best-ranked stable one is held out too ('NAME-stable')")

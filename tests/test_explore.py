@@ -86,6 +86,9 @@ def test_the_restarts_start_from_the_explored_point_and_it_lowers_the_training_r
     assert res.history.train_loss_all[0, 0] < plain.history.train_loss_all[0, 0]
     assert res.history.train_loss_all[0, 0] == pytest.approx(rec["best_risk"], rel=1e-12)
     assert res.history.elapsed[0] >= rec["seconds"]  # its time counts in the budget
+    # another search on the same plants: the same start risk, another CMA-ES trace
+    other = autotune(gains, plant, cfg, explore=6, search_seed=7, **kw)
+    assert other.explored["start_risk"] == rec["start_risk"] and other.explored["trace"] != rec["trace"]
 
 
 def test_the_history_figure_draws_the_cma_es_phase_before_iteration_0():

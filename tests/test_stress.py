@@ -122,6 +122,18 @@ def test_the_selection_takes_the_best_ranked_iterate_it_finds_that_fails_no_corn
     runs.clear()
     pick, rank = _stress_pick(entries[-3:], gains_of, failures(lambda k: k == 0))  # k = 0, 1, 2
     assert pick[2] == 1 and runs == [[0], [1, 2]]
+    runs.clear()
+    # the anchor, the entry the best's path started from (here k = 40), takes rank 8's place in the first batch
+    anchor = lambda best: entries[-41]
+    assert entries[-41][2] == 40
+    pick, rank = _stress_pick(entries, gains_of, failures(lambda k: k not in (8, 40)), anchor)
+    assert pick[2] == 40 and rank == 40 and runs == [[0], [*range(1, 8), 40]]
+    runs.clear()  # a passing rank before the anchor is still preferred; an anchor within 1 .. 8 changes nothing
+    pick, rank = _stress_pick(entries, gains_of, failures(lambda k: k not in (5, 40)), anchor)
+    assert pick[2] == 5 and runs == [[0], [*range(1, 8), 40]]
+    runs.clear()
+    pick, rank = _stress_pick(entries, gains_of, failures(lambda k: k != 3), lambda best: entries[-6])
+    assert pick[2] == 3 and runs == [[0], list(range(1, 9))]
 
 
 def test_the_boundary_search_takes_the_best_validating_chord_point_that_keeps_every_corner():

@@ -365,11 +365,15 @@ def test_tuner_refuses_bad_settings(small_problem):
     (["--islands", "0"], r"--islands = 0 must be an integer >= 1"),
     (["--boundary", "-1"], r"--boundary = -1 must be an integer >= 0"),
     (["--repair", "-1"], r"--repair = -1 must be an integer >= 0"),
+    (["--search-seed", "-1"], r"--search-seed: -1 is outside its allowed range"),
     (["--startup-weight", "1.5"], r"--startup-weight = 1.5 must be 'auto' or a number in \[0, 1\]"),
     (["--startup-weight", "nan"], r"--startup-weight = nan must be 'auto' or a number in \[0, 1\]"),
 ])
 def test_tune_bad_input_is_one_line_exit_2(tmp_path, capsys, args, pattern):
-    rc = main(["tune", "--out", str(tmp_path / "g.json"), *args])
+    try:
+        rc = main(["tune", "--out", str(tmp_path / "g.json"), *args])
+    except SystemExit as exc:  # argparse's own checks (an option's type)
+        rc = exc.code
     err = capsys.readouterr().err
     assert rc == 2
     assert err.count("\n") == 1 and "Traceback" not in err

@@ -541,7 +541,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
              devices="auto", chunk: int = parallel.DEFAULT_CHUNK, smooth_quantizer: bool = True,
              time_budget: float | None = None, requirements_from: int = 0, risk_from: int = 0,
              prune_at: int = 0, explore: int = 0, explore_sigma: float = CMA_SIGMA0, explore_islands: int = 1,
-             stress: Realizations | None = None,
+             search_seed: int | None = None, stress: Realizations | None = None,
              scenarios: Realizations | None = None, log=None) -> TuneResult:
     """Tune `gains0` (a NamedTuple of scalar gains) by gradient descent on `objective`.
 
@@ -575,6 +575,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         Its seconds count in time_budget and the history's elapsed; a resumed run does not repeat it.
         explore_islands: N searches share the first half of those generations, the best runs the rest
         (explore.explore; 1: a single search).
+      search_seed: seed of the CMA-ES phase and of the restarts' draws (default `seed`): varies the
+        search on the same realizations.
       prune_at: after this many iterations (0: never) the worse half of the restarts (ordered by
         their own best validation, as the selection orders them) stop; their rollouts are no longer
         computed, so each later iteration costs half as much. Once only: a second halving picked
@@ -713,15 +715,16 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     path = os.path.join(checkpoint_dir, CHECKPOINT_FILE) if checkpoint_dir else None
     resuming = bool(path and resume and os.path.exists(path))
     t_explore = time.perf_counter()
+    search = seed if search_seed is None else int(search_seed)  # the searches' randomness, apart from the plants'
     z0 = to_unconstrained(start, transforms)
     explored = None
     if explore and not resuming:
         z0, explored = _explore(z0, transforms, static_tr, explore_set, stages[0][0], objective,
                                 risk if risk_from == 0 else parse_risk("mean"), mesh, chunk, explore, explore_sigma,
-                                seed, log, explore_islands)
+                                search, log, explore_islands)
     # the loop's bookkeeping (restart selection, step rejection) is on the host in numpy: no small
     # eager XLA programs to compile in every process
-    z = jax.tree.map(np.asarray, restart_starts(z0, transforms, R, float(spread), seed))
+    z = jax.tree.map(np.asarray, restart_starts(z0, transforms, R, float(spread), search))
     opt_init = lambda zz: jax.tree.map(np.asarray, _opt_init(zz, opt=opt))
     opt_state = opt_init(z)
     m = len(reqs)
@@ -737,7 +740,8 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     meta = fingerprint(gains0, plant, [repr(c) for c, _ in stages], specs, objective, train, val, freeze, bounds,
                        clip_norm, patience, validate_every, rollout_checkpoint, opt_state,
                        learning_rate if optimizer is None else None)
-    meta.update(explore=int(explore), explore_sigma=float(explore_sigma), explore_islands=int(explore_islands))
+    meta.update(explore=int(explore), explore_sigma=float(explore_sigma), explore_islands=int(explore_islands),
+                search_seed=search)
     meta.update(risk=str(risk), requirements=[str(r) for r in reqs], quantile=float(quantile), rho=float(rho),
                 restarts=R, spread=float(spread), val_config=repr(val_config), chunk=chunk,
                 smooth_quantizer=bool(smooth_quantizer),
@@ -875,8 +879,12 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
             bad = bad.reshape(len(cands), G)[:n_c]
             bad_of.update({(c[2], c[3]): b for c, b in zip(cands, bad)})
             return bad.sum(axis=1)
+        # the best's path starts at its restart's first validated iterate (the CMA-ES point for restart 0):
+        # if the path left the corners' stable region, its start may still keep them (the boundary search
+        # then walks the line between the two)
+        path_start = lambda best: min((e for e in state["validated"] if e[3] == best[3]), key=lambda e: e[2])
         pick, skipped = _stress_pick(state["validated"], lambda c: tuple(hist["gains"][n][c[2]][c[3]] for n in fields),
-                                     stress_failures)
+                                     stress_failures, path_start)
         failed = tuple(np.flatnonzero(bad_of[(pick[2], pick[3])]).tolist())
         first = min(state["validated"])  # the best before the check (rank 0 of the pick's order)
         unchecked_failed = tuple(np.flatnonzero(bad_of[(first[2], first[3])]).tolist())
@@ -896,14 +904,16 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                       unchecked_gains=to_gains(unchecked_best), unchecked_failed=unchecked_failed)
 
 
-def _stress_pick(validated: list, gains_of: Callable, failures: Callable):
+def _stress_pick(validated: list, gains_of: Callable, failures: Callable, anchor: Callable | None = None):
     """(entry, rank): the validated entry ([key..., k, r, ...]) to select and its rank among the distinct
     validated gains in selection order (rank 0: the best, selected if it fails no stress corner).
     Otherwise the best-ranked passing one found in at most three batches of STRESS_BATCH = b: ranks
-    1 .. b; then, if none passes, a gallop over the rest of the order (ranks 2b, 4b, 8b, ... and the
-    last) and b ranks evenly spaced between the last failing one checked and the first passing one.
-    Passing is not monotone in rank (measured: ranks 1, 2 failing, 3 passing), hence the near ranks
-    one by one. (best, 0) when none run passes. failures(entries) -> (n,) corners failed by each."""
+    1 .. b (rank b replaced by the anchor's rank if it is further down: anchor(best entry) -> the
+    entry the best's path started from, or None); then, if none passes, a gallop over the rest of the
+    order (ranks 2b, 4b, 8b, ... and the last) and b ranks evenly spaced between the last failing one
+    checked and the first passing one. Passing is not monotone in rank (measured: ranks 1, 2 failing,
+    3 passing), hence the near ranks one by one. (best, 0) when none run passes. failures(entries) ->
+    (n,) corners failed by each."""
     order, seen = [], set()
     for e in sorted(validated):
         g = gains_of(e)
@@ -918,7 +928,9 @@ def _stress_pick(validated: list, gains_of: Callable, failures: Callable):
 
     if failures(order[:1])[0] == 0:
         return order[0], 0
-    p = first_passing(range(1, b + 1))
+    start = None if anchor is None else anchor(order[0])
+    a = next((i for i, e in enumerate(order) if start is not None and gains_of(e) == gains_of(start)), 0)
+    p = first_passing(range(1, b + 1) if a <= b else [*range(1, b), a])
     if p is None and n > b + 1:
         far = sorted({min(b * 2**j, n - 1) for j in range(1, b)} | {n - 1})[:b]
         p = first_passing(far)

@@ -34,7 +34,7 @@ DEFAULTS = dict(
     risk="mean", require=(), require_quantile=0.99, restarts=2, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
     penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="gn", prune_at=10, explore=60,
-    islands=3, startup_weight="auto", stress=0.01, repair=6, boundary=10,
+    islands=3, startup_weight="auto", stress=0.01, repair=6, boundary=10, search_seed=None,
 )
 OPTIMIZERS = ("adam", "lbfgs", "gn")
 REPAIR_GAP = 1.05  # a stable pick validating more than this x the best's (unstable) starts a repair pass
@@ -188,7 +188,9 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
       options: realizations, val_realizations, test_realizations, iterations, horizon [s],
         final_horizon [s] and final_iterations (a second stage at that horizon), settle [s],
         chatter_weight, lr, patience, risk ('mean' | 'cvar:ALPHA' | 'worst'), require ('NAME<=BOUND',
-        ...), require_quantile, restarts, spread, devices ('auto' | N), seed, test_seed (default: seed),
+        ...), require_quantile, restarts, spread, devices ('auto' | N), seed (the training, validation and
+        stress realizations, and by default the search's), search_seed (the CMA-ES phase's and the
+        restarts' draws; default: seed), test_seed (default: seed),
         budget [s] (wall time of the tuning loop; a repair pass, below, takes what is left of it and at
         least a quarter of it more), block (rollout checkpoint block [periods]; a horizon of at most 50 blocks is not checkpointed),
         grad_quantizer ('noise': the quantiser's additive-noise model in gradient passes; 'round': the
@@ -272,7 +274,8 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     free = [n for n in type(gains0)._fields if n not in freeze]
     say(f"{where}: tuning {len(free)} gains (frozen: {', '.join(freeze) or 'none'}) on {n_train} training "
         f"realizations of the {'given' if spec is not default_spec_for(_namespace(preset, stage)) else 'default'} uncertainty "
-        f"spec (seed {o['seed']}), risk {risk}" + (f", requirements {', '.join(map(str, reqs))} at quantile "
+        f"spec (seed {o['seed']}" + (f", search seed {o['search_seed']}" if o["search_seed"] is not None else "")
+        + f"), risk {risk}" + (f", requirements {', '.join(map(str, reqs))} at quantile "
                                                      f"{o['require_quantile']:g}" if reqs else "")
         + f"; {' then '.join(f'{k} iterations at {c.duration:g} s' for c, k in stages)}; selection on {n_val} "
         f"validation realizations over {cfg.duration:g} s; " + (f"Adam lr {o['lr']:g} (cosine decay)" if o["optimizer"] == "adam"
@@ -294,7 +297,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                    restarts=o["restarts"], spread=o["spread"], time_budget=o["budget"],
                    requirements_from=int(o["require_start"] * o["iterations"]) if reqs else 0,
                    risk_from=int(o["risk_start"] * o["iterations"]), prune_at=o["prune_at"], explore=o["explore"],
-                   explore_islands=o["islands"],
+                   explore_islands=o["islands"], search_seed=o["search_seed"],
                    **common)
     h = res.history
     say(f"stopped after {len(h.iteration)} iterations ({res.stopped}) in {time.perf_counter() - t0:.0f} s; "
@@ -719,6 +722,8 @@ def check_options(o: dict) -> None:
         integer(name, low)
     if o["val_realizations"] is not None:
         integer("val_realizations", 1)
+    if o["search_seed"] is not None:
+        integer("search_seed", 0)
     for name in ("horizon", "lr"):
         if not (isinstance(o[name], (int, float)) and math.isfinite(o[name]) and o[name] > 0):
             raise ValueError(f"--{name} = {o[name]!r} must be finite and > 0")

@@ -16,7 +16,7 @@ import os
 
 from tuning.job import DEFAULTS, EXIT_INFEASIBLE, OPTIMIZERS, validation_gap
 
-from .common import add_setup_args
+from .common import add_setup_args, seed_int
 
 
 def weight(text: str):
@@ -62,6 +62,9 @@ def register(sub):
     p.add_argument("--islands", type=int, default=d["islands"], metavar="N",
                    help="N CMA-ES searches share the first half of the generations, the best of them runs the rest "
                         "(default %(default)s; 1: one search, which stalls for 3 of 10 seeds; docs/tuning.md)")
+    p.add_argument("--search-seed", type=seed_int, metavar="N",
+                   help="seed of the CMA-ES phase and the restarts' draws, apart from the realizations' --seed "
+                        "(default: --seed)")
     p.add_argument("--stress", type=float, default=d["stress"], metavar="Q",
                    help="stress corners, every field of the spec at its Q or 1 - Q quantile: the best validated gains "
                         "that fail none are selected, and reported on them (default %(default)s; 0: none)")
@@ -149,7 +152,7 @@ def run(args) -> int:
                    grad_quantizer=args.grad_quantizer, validate_every=args.validate_every, penalty=args.penalty,
                    require_start=args.require_start, risk_start=args.risk_start,
                    prune_at=args.prune_at, explore=args.explore, islands=args.islands, startup_weight=args.startup_weight,
-                   stress=args.stress, repair=args.repair, boundary=args.boundary)
+                   stress=args.stress, repair=args.repair, boundary=args.boundary, search_seed=args.search_seed)
     from tuning.job import check_freeze, check_options
     check_freeze(freeze)
     from tuning.risk import parse_requirement, parse_risk
