@@ -741,7 +741,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                        clip_norm, patience, validate_every, rollout_checkpoint, opt_state,
                        learning_rate if optimizer is None else None)
     meta.update(explore=int(explore), explore_sigma=float(explore_sigma), explore_islands=int(explore_islands),
-                search_seed=search)
+                search_seed=search_seed if search_seed is None else search)  # None: seed's, which train covers
     meta.update(risk=str(risk), requirements=[str(r) for r in reqs], quantile=float(quantile), rho=float(rho),
                 restarts=R, spread=float(spread), val_config=repr(val_config), chunk=chunk,
                 smooth_quantizer=bool(smooth_quantizer),
