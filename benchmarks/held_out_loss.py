@@ -39,6 +39,27 @@ def gains_of(paths: list[str], files: list[str]) -> list[tuple[str, dict]]:
     return out
 
 
+def held_out(gains: list[dict], test_seed: int, n: int):
+    """(per gains the held-out terms (`tuning.job.held_out_terms`: loss, rms_error, chatter, ... per
+    realization), the Objective, the SimConfig): the first n realizations of the realistic preset's default
+    spec of test_seed, 2 s, true quantiser, with `jaxslider tune`'s default objective. gains: {name: value}
+    dicts (missing names keep the preset's)."""
+    import jax.numpy as jnp
+
+    from jaxslider.uncertainty import default_spec
+    from tuning import parallel
+    from tuning.job import DEFAULTS, held_out_terms, setup, startup_weight
+    from tuning.objective import Objective
+    gains0, plant, cfg = setup("realistic")
+    obj = Objective(settle=DEFAULTS["settle"], w_chatter=DEFAULTS["chatter_weight"])
+    obj = dataclasses.replace(obj, startup_weight=startup_weight(DEFAULTS["startup_weight"], obj.window_start(cfg),
+                                                                 cfg.n_periods))
+    gl = [type(gains0)(**{k: jnp.asarray(float(g.get(k, getattr(gains0, k))), jnp.float64) for k in gains0._fields})
+          for g in gains]
+    return held_out_terms(gl, plant, cfg, default_spec("realistic"), "random", test_seed, n,
+                          parallel.n_devices("auto"), obj), obj, cfg
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("json", nargs="*", help="tune_vs_gradient_free.py --json files")
@@ -51,20 +72,11 @@ def main(argv=None) -> int:
     sys.path.insert(0, ROOT)
     from tuning import parallel
     parallel.request_cpu_devices("auto")
-    import jax.numpy as jnp
     import numpy as np
 
-    from jaxslider.uncertainty import default_spec
-    from tuning.job import DEFAULTS, held_out_terms, setup, startup_weight
-    from tuning.objective import Objective
-    gains0, plant, cfg = setup("realistic")
-    obj = Objective(settle=DEFAULTS["settle"], w_chatter=DEFAULTS["chatter_weight"])
-    obj = dataclasses.replace(obj, startup_weight=startup_weight(DEFAULTS["startup_weight"], obj.window_start(cfg),
-                                                                 cfg.n_periods))
     rows = gains_of(a.json, a.gains)
-    gl = [type(gains0)(**{k: jnp.asarray(float(v[k]), jnp.float64) for k in gains0._fields}) for _, v in rows]
-    terms = held_out_terms(gl, plant, cfg, default_spec("realistic"), "random", a.test_seed, a.held_out,
-                           parallel.n_devices("auto"), obj)
+    gl = [{k: float(v[k]) for k in v} for _, v in rows]
+    terms, obj, cfg = held_out(gl, a.test_seed, a.held_out)
     print(f"held out: the first {a.held_out} realizations of the realistic default spec, seed {a.test_seed}, "
           f"{cfg.duration:g} s; objective settle {obj.settle:g} s, chatter weight {obj.w_chatter:g} per V, "
           f"start-up weight {obj.startup_weight:.3g}\n")
