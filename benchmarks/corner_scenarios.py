@@ -25,15 +25,6 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _value(text: str):
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
-
-
 def with_corner_scenarios(autotune):
     """autotune, with every stress corner as a scenario on a call that has stress corners and no
     scenarios of its own (the first pass; the repair pass brings its own)."""
@@ -54,9 +45,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=".", metavar="DIR")
     ap.add_argument("--arms", default="default,scenarios", help="which arms to run (default: both)")
     a = ap.parse_args(argv)
-    options = dict(o.split("=", 1) for o in a.options)
-    options = {k: _value(v) for k, v in options.items()}
-    sys.path.insert(0, ROOT)
+    sys.path[:0] = [ROOT, os.path.join(ROOT, "benchmarks")]
+    from gn_history import _value  # NAME=VALUE as gn_history.py reads it
+    options = {k: _value(v) for k, v in (o.split("=", 1) for o in a.options)}
     from tuning import parallel
     parallel.request_cpu_devices("auto")
     import numpy as np
@@ -65,7 +56,6 @@ def main(argv=None) -> int:
 
     from tuning import tune
     at = importlib.import_module("tuning.autotune")  # tune() imports autotune from it at each call
-    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
     from held_out_loss import held_out
 
     common = dict(seed=a.seed, test_seed=a.test_seed, test_realizations=a.held_out, progress=False, **options)
