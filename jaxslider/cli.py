@@ -1,8 +1,9 @@
 """The `jaxslider` command line. Each verb lives in `jaxslider/commands/<verb>.py` and exposes
 ``register(subparsers)``; bad input exits with code 2 and a one-line message, no traceback.
 
-Exit codes: 0 done; 1 the rollout diverged (RolloutError); 2 bad input (nothing written);
-70 an internal error (a bug: one line, the traceback only with JAXSLIDER_TRACEBACK=1); 130 interrupted.
+Exit codes (`EXIT_CODES`, the help's epilog): 0 done; 1 the rollout diverged (RolloutError); 2 bad
+input (nothing written); 3 a requirement not met (`tune`); 70 an internal error (a bug: one line, the
+traceback only with JAXSLIDER_TRACEBACK=1); 130 interrupted.
 """
 from __future__ import annotations
 
@@ -14,6 +15,8 @@ import sys
 
 VERBS = ("simulate", "gains", "stage", "identify", "excite", "compare", "validate", "export", "tune", "robustness", "study", "bench")
 EXIT_INTERNAL = 70  # EX_SOFTWARE
+EXIT_CODES = """exit codes: 0 done; 1 the rollout diverged; 2 bad input (nothing written); 3 a requirement
+not met (tune: the best gains are still written); 70 an internal error; 130 interrupted"""
 
 # '-1e-4', '-.5', '-3', '-inf', '-nan' are values, not options (argparse's own matcher misses the
 # exponent form, so `--dt -1e-4` read as an option); the value is then refused by its range
@@ -38,7 +41,10 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="jaxslider", description=__doc__.splitlines()[0])
+    parser = OneLineParser(
+        prog="jaxslider", epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Simulate, tune, study and export the sliding-mode controller of a linear-motor stage.\n"
+                    "jaxslider VERB --help: each verb's options.")
     sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
     parser.verbs = sub.choices  # {verb: its parser}
     for verb in VERBS:

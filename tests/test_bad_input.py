@@ -82,6 +82,21 @@ def test_1_robustness_help(capsys):
         assert "--bound" in out and "1e-3)" in out and err == ""
 
 
+def test_1_top_level_help_names_every_verb_and_exit_code(capsys):
+    """`jaxslider --help`: a whole sentence of what the tool is, every verb, and each exit code a verb
+    can return (the description was once a docstring's first line, cut mid-sentence)."""
+    from tuning.job import EXIT_INFEASIBLE
+    with pytest.raises(SystemExit) as info:
+        cli.main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert "linear-motor stage." in out
+    for verb in cli.VERBS:
+        assert f"    {verb}" in out, verb
+    for code in (0, 1, 2, EXIT_INFEASIBLE, cli.EXIT_INTERNAL, 130):
+        assert f"{code} " in out.split("exit codes:")[1], code
+
+
 # 2 ------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("value", ["0", "-1", "1000000", "1.5", "true"])
 def test_2_unroll_is_checked(tmp_path, capsys, value):
