@@ -347,6 +347,9 @@ def test_14_duplicate_keys_in_json_spec(tmp_path, capsys):
     (["simulate", "--duration", "-1e-3"], "duration = -0.001 must be finite and > 0"),
     (["simulate", "--dt", "-inf"], "--dt = -inf"),
     (["gains", "--dt", "-1e-4", "--out", "g.json"], "--dt = -0.0001"),
+    (["robustness", "--devices", "abc", "--out", "r.json"], "--devices = 'abc' must be 'auto' or an integer >= 1"),
+    (["robustness", "--devices", "0", "--out", "r.json"], "--devices = '0' must be 'auto' or an integer >= 1"),
+    (["tune", "--devices", "abc", "--out", "g.json"], "--devices = 'abc' must be 'auto' or an integer >= 1"),
 ])
 def test_15_argparse_errors_are_one_line_and_negative_numbers_are_values(tmp_path, capsys, argv, fragment):
     refused(capsys, argv, fragment, folder=tmp_path)

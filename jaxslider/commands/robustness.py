@@ -171,7 +171,10 @@ def check_args(args) -> None:
     """Check and normalise the numeric options in place (what the Python function and the verb share)."""
     args.realizations = _int_option("--realizations", args.realizations, 1, MAX_REALIZATIONS)
     if args.devices != "auto":
-        args.devices = _int_option("--devices", args.devices, 1)
+        try:
+            args.devices = _int_option("--devices", args.devices, 1)
+        except _Error:
+            raise _Error(f"--devices = {str(args.devices)[:40]!r} must be 'auto' or an integer >= 1") from None
     args.chunk = _int_option("--chunk", args.chunk, 2)
     try:
         args.bound = float(args.bound)
