@@ -20,7 +20,7 @@ from tuning.autotune import autotune
 from tuning.objective import Objective, batch_terms, smooth_quantiser
 from tuning.realizations import Realizations, realization_set
 from tuning.risk import (Requirement, constraint_value, miss_bound, parse_requirement, parse_risk, quantile_weights,
-                         realizations_to_check, risk_value, risk_weights, satisfied_fraction)
+                         realizations_to_check, requirement_quantile, risk_value, risk_weights, satisfied_fraction)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -67,13 +67,30 @@ def test_bad_risk_names_what_is_allowed(text):
 
 
 @pytest.mark.parametrize("q", [0.0, 0.1, 0.5, 0.9, 0.95, 0.99, 1.0])
-def test_quantile_weights_reproduce_numpy_quantile(q):
-    x = np.random.default_rng(4).normal(size=13)
+@pytest.mark.parametrize("n", [10, 13, 256])
+def test_quantile_weights_reproduce_numpy_inverted_cdf_quantile(q, n):
+    x = np.random.default_rng(4).normal(size=n)
     w = np.asarray(quantile_weights(jnp.asarray(x), q))
-    assert float(w @ x) == pytest.approx(float(np.quantile(x, q)), rel=1e-12, abs=1e-15)
+    want = float(np.quantile(x, q, method="inverted_cdf"))
+    assert float(w @ x) == want and requirement_quantile(x, q) == want
     req = Requirement("rms", 2.0)
     y = np.abs(x)
-    assert float(constraint_value(jnp.asarray(y), req, q)) == pytest.approx(np.log(np.quantile(y, q) / 2.0), rel=1e-12)
+    assert float(constraint_value(jnp.asarray(y), req, q)) == pytest.approx(
+        np.log(np.quantile(y, q, method="inverted_cdf") / 2.0), rel=1e-12)
+
+
+@pytest.mark.parametrize("n,q", [(256, 0.99), (16, 0.99), (16, 0.75), (10, 0.9), (48, 0.95)])
+def test_a_requirement_holds_by_its_quantile_exactly_when_the_fraction_meeting_it_does(n, q):
+    """c <= 0 (what tuning and validation use) if and only if satisfied_fraction >= q (what the report
+    counts), for a bound at every value of the batch, just beside it and halfway to the next; non-finite
+    values fail both. With linear interpolation a bound halfway between the 253rd and 254th of 256
+    could give c < 0 at q = 0.99 with 253 meeting it (0.988)."""
+    g = np.abs(np.random.default_rng(n).normal(size=n)) + 0.1
+    g[0] = np.inf
+    v = np.sort(g[1:])
+    for bound in np.concatenate([v, v * (1 + 1e-12), v * (1 - 1e-12), (v[1:] + v[:-1]) / 2]):
+        req = Requirement("rms", float(bound))
+        assert (float(constraint_value(jnp.asarray(g), req, q)) <= 0) == (satisfied_fraction(g, req) >= q), bound
 
 
 def test_requirements_parse_and_count_the_realizations_that_meet_them():

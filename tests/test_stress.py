@@ -194,9 +194,9 @@ def test_the_boundary_search_takes_the_best_validating_chord_point_that_keeps_ev
             assert math.isclose(float(b["gains"].K1), float(gains.K1) * 3.0 ** best, rel_tol=1e-12)
         else:
             assert b["t"] is None and "gains" not in b
-    # a tracking-RMS requirement (numpy's quantile of the points' validation RMS, which grows along this
-    # chord), every corner within an infinite limit: one that S meets must hold, one it misses not worsen
-    rms = {t: float(np.quantile([float(x.rms_error) for x in on_val[t]], 0.99)) for t in on_val}
+    # a tracking-RMS requirement (numpy's inverted-CDF quantile of the points' validation RMS, which grows along
+    # this chord), every corner within an infinite limit: one that S meets must hold, one it misses not worsen
+    rms = {t: float(np.quantile([float(x.rms_error) for x in on_val[t]], 0.99, method="inverted_cdf")) for t in on_val}
     lim = corners._replace(plants=corners.plants._replace(u_max=np.full(2, np.inf)))
     picks = []
     for bound in (rms[0.0] * (1 + 1e-9), rms[0.0] / 2, max(rms.values())):

@@ -25,7 +25,7 @@ import numpy as np
 
 from . import parallel
 from .risk import (CHECK_CONFIDENCE, miss_bound, parse_requirement, parse_risk, realizations_to_check,
-                   satisfied_fraction)
+                   requirement_quantile, satisfied_fraction)
 
 # Defaults of `jaxslider tune` (what fits in 5 minutes on a 2-core CPU, evaluation included)
 DEFAULTS = dict(
@@ -428,7 +428,7 @@ def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev
     points, candidates = [], []
     for t, g, v in zip(ts, pts, _terms_on(pts, cfg, val, n_dev, obj)):
         f = float(risk_value(jnp.asarray(v.loss), risk))
-        cs = [math.log(max(float(np.quantile(getattr(v, r.field), q)), 1e-300) / r.bound) for r in reqs]  # risk.py's c
+        cs = [math.log(max(requirement_quantile(getattr(v, r.field), q), 1e-300) / r.bound) for r in reqs]  # risk.py's c
         points.append(dict(t=float(t), validation_risk=f, corners_failed=None))
         if (f < res.best_val_loss and not np.any(v.diverged)  # no requirement S meets broken, none it misses worse
                 and all(cj <= max(c0, 0) for cj, c0 in zip(cs, res.val_constraints))):
@@ -530,7 +530,7 @@ def _held_out(gains0, gains, plant, cfg, spec, sampling, test_seed, n, n_dev, ob
             for name, t in terms.items():
                 g = np.where(t.diverged, np.inf, getattr(t, r.field))
                 out["requirements"][str(r)][name] = dict(fraction=satisfied_fraction(g, r),
-                                                         quantile_value=float(np.quantile(g, q)))
+                                                         quantile_value=requirement_quantile(g, q))
     return out
 
 

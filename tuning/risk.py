@@ -17,9 +17,12 @@ Requirements (`Requirement`, `--require NAME<=BOUND`, at quantile q, `--require-
 the per-realization metric g_i (rms, max_error, max_voltage, chatter; `tuning.objective.Terms`)
 must satisfy g_i <= BOUND on a fraction q of the plants. Over a batch this is the constraint
 
-    c = ln(Q_q(g) / BOUND) <= 0,       Q_q: the q-quantile, linear interpolation (numpy's default)
+    c = ln(Q_q(g) / BOUND) <= 0,       Q_q: the ceil(q B)-th smallest g_i (numpy's 'inverted_cdf')
 
-(Q_q is a fixed-weight combination of two order statistics, so its gradient is exact; the log
+so c <= 0 exactly when a fraction >= q of the batch meets the bound, the fraction the report counts
+(`satisfied_fraction`; with linear interpolation, numpy's default and this module's until 2026-12-25,
+a p99 below the bound could go with 253 of 256 plants meeting it, 0.988). Q_q is one order statistic,
+a fixed-weight combination, so its gradient is exact where no two g_i tie; the log
 makes c a relative violation, O(1) even when a start misses the bound by 100x, where Q/BOUND - 1
 is 100 and its penalty swamps the risk; on the one hard case measured, docs/tuning.md, neither
 form reached feasibility). Each
@@ -100,16 +103,26 @@ def risk_value(losses, risk: Risk):
     return jnp.sum(risk_weights(losses, risk) * losses, axis=-1)
 
 
+def quantile_rank(n: int, q: float) -> int:
+    """The 0-based rank of Q_q among n sorted values: the ceil(q n)-th smallest (the first for q = 0), so
+    Q_q <= BOUND exactly when at least a fraction q of the n meet BOUND (numpy's method='inverted_cdf')."""
+    return min(max(math.ceil(q * n - 1e-9), 1), n) - 1
+
+
 def quantile_weights(x, q: float):
-    """(B,) weights w with Q_q(x) = sum_i w_i x_i (linear interpolation, as numpy.quantile); no gradient."""
+    """(B,) weights w with Q_q(x) = sum_i w_i x_i: 1 on the value of rank `quantile_rank(B, q)` (NaN ranks
+    last), 0 elsewhere; no gradient."""
     x = jax.lax.stop_gradient(x)
-    n = x.shape[-1]
-    h = (n - 1) * q
-    lo, frac = int(math.floor(h)), h - math.floor(h)
-    hi = min(lo + 1, n - 1)
     order = jnp.argsort(x, axis=-1, stable=True)
     rank = jnp.argsort(order, axis=-1, stable=True)
-    return jnp.where(rank == lo, 1.0 - frac, 0.0) + jnp.where(rank == hi, frac, 0.0)
+    return jnp.where(rank == quantile_rank(x.shape[-1], q), 1.0, 0.0)
+
+
+def requirement_quantile(g, q: float) -> float:
+    """Q_q of the (B,) metric values g in numpy (held-out and line-search checks): the same order
+    statistic as `quantile_weights`, NaN ranking last."""
+    g = np.sort(np.asarray(g, np.float64))
+    return float(g[quantile_rank(g.size, q)])
 
 
 class Requirement(NamedTuple):
@@ -150,7 +163,7 @@ def parse_requirement(text) -> Requirement:
 
 def constraint_quantile(g, q: float):
     """Q_q(g) over the last axis (differentiable, weights fixed), floored at 1e-300 (c stays finite)."""
-    return jnp.maximum(jnp.sum(quantile_weights(g, q) * g, axis=-1), 1e-300)
+    return jnp.maximum(jnp.sum(jnp.where(quantile_weights(g, q) > 0, g, 0.0), axis=-1), 1e-300)  # no 0 * inf
 
 
 def constraint_value(g, req: Requirement, q: float):
