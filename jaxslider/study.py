@@ -3,7 +3,7 @@ tuner with the same budget, spec, risk and seeds, then all evaluated on the same
 realizations by the robustness study.
 
     from jaxslider.study import study
-    res = study("disturbed", structures="smc,smc-nocomp,smc-dob,pid", budget=60)
+    res = study("disturbed", structures="smc,smc-nocomp,smc-dob,pid", warm_start=True)
     print(res.text)                          # one table: RMS mean, p95, p99, worst, max |e|, max |u|, saturated
     res.report["evaluation"]                 # a jaxslider.robustness/1 report of the tuned structures
     res.save("study.json", plot="study.png", gains_dir="tuned/")   # tuned/<structure>.json, one per structure
@@ -13,9 +13,10 @@ The study only orchestrates: tuning is `tuning.job.tune` (as `jaxslider tune`), 
 --realizations N --gains tuned/smc.json --compare tuned`` with the study's --preset/--stage and
 --set gives its numbers for `smc` bit for bit (``--pid-gains tuned/pid.json --compare pid`` for the PID).
 
-A wall-clock `budget` is what makes structures with cheap and costly iterations comparable, but
-where it stops depends on the machine's speed and load; with `budget=None` every structure runs
-`iterations` (and its patience), and the study is deterministic for a seed.
+By default every structure is tuned as `jaxslider tune` tunes it, to its iteration counts, with no
+wall-clock limit: the study is deterministic for a seed. A `budget` [s] per structure gives each the
+same wall time instead, where structures with cheap and costly iterations should be compared at
+equal cost; where it stops then depends on the machine's speed and load.
 """
 from __future__ import annotations
 
@@ -70,19 +71,15 @@ DEFAULT_STRUCTURES = "smc,smc-nocomp,smc-filtered,smc-adaptive,smc-dob,smc-eso,p
 # what a warm start takes from the tuned smc-nocomp: the loop's gains (ideal model, surface, reaching
 # law); the observer's gains and K* stay the structure's own start (Table 1), as does omega_f
 LOOP_GAINS = ("p1", "p2", "p3", "p4", "p5", "K1", "K2", "gamma1", "gamma2", "Delta_bar")
-DEFAULT_BUDGET = 60.0  # [s] of tuning per structure
+# no wall-clock limit by default: every structure is tuned as `jaxslider tune` tunes it (its CMA-ES islands,
+# then Gauss-Newton, the repair and the boundary search), deterministic for a seed. Under a 90 s budget the
+# 60 CMA-ES generations alone took 100-117 s per SMC structure on `disturbed` (2-core CPU), and without
+# them the gradient from Table 1 kept the SMC loops at or near Table 1 (docs/observers.md, 2026-12-25)
+DEFAULT_BUDGET = None  # [s] of tuning per structure
 DEFAULT_REALIZATIONS = 256  # held out, as `jaxslider robustness`
 # the tuner's options a study passes on (the same for every structure); the others keep tune's defaults
 TUNE_OPTIONS = ("realizations", "iterations", "horizon", "risk", "lr", "restarts", "patience", "settle",
-                "chatter_weight", "grad_quantizer", "optimizer", "explore", "stress", "repair", "boundary")
-# the study tunes each structure by the gradient alone unless explore= is given: `jaxslider tune`'s
-# 40 CMA-ES generations take ~50 s of the default 60 s per structure on a 2-core CPU
-STUDY_EXPLORE = 0
-# the tuner the study's figures (docs/observers.md) were measured with: tune's default became Gauss-Newton,
-# 30 iterations, repair 20, after them (docs/tuning.md, "Gauss-Newton on the residuals"), the boundary
-# search (10 points, "The boundary search"), repair 6 ("A shorter repair") and 2 restarts of 40 iterations
-# after 3 CMA-ES islands ("Three islands by default") later; not yet measured here
-STUDY_TUNER = dict(optimizer="lbfgs", iterations=80, repair=40, boundary=0, restarts=4, islands=1)
+                "chatter_weight", "grad_quantizer", "optimizer", "explore", "islands", "stress", "repair", "boundary")
 
 
 def parse_structures(raw) -> list[str]:
@@ -169,7 +166,7 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
       budget: wall time of each structure's tuning [s] (compilation included; None: no limit);
         tune_options: the tuner's `TUNE_OPTIONS` (realizations: training and validation count,
         iterations, horizon [s], risk 'mean' | 'cvar:ALPHA' | 'worst', lr, restarts, ...), the same for
-        every structure, defaults those of `jaxslider tune` but `STUDY_EXPLORE` and `STUDY_TUNER`.
+        every structure, defaults those of `jaxslider tune`.
       test_realizations: held-out count; seed: of the training and validation realizations and the
         noise; test_seed: of the held-out sample (default seed; a stream disjoint from training's).
       spec: uncertainty spec (UncertaintySpec, dict or path; default the preset's, as robustness);
@@ -190,7 +187,7 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
     n_train = tune_options.get("realizations", DEFAULTS["realizations"])
     if isinstance(n_train, bool) or not isinstance(n_train, int) or n_train < 1:
         raise ValueError(f"--train-realizations = {n_train!r} must be an integer >= 1")
-    o = {**DEFAULTS, "explore": STUDY_EXPLORE, **STUDY_TUNER, **tune_options, "budget": budget, "devices": devices, "seed": seed}
+    o = {**DEFAULTS, **tune_options, "budget": budget, "devices": devices, "seed": seed}
     parse_risk(o["risk"])
     check_options(o)
     for name, v, low in (("--realizations", test_realizations, 1), ("--chunk", chunk, 2)):
@@ -232,7 +229,8 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
                                          method=sampling, progress=progress)
     report = dict(format="jaxslider.study/1", preset=None if stage else preset, stage_file=stage,
                   overrides=list(overrides), seed=seed, test_seed=test_seed,
-                  budget=f"{budget:g} s each" if budget else f"{o['iterations']} iterations each",
+                  budget=f"{budget:g} s each" if budget else (f"{o['explore']} CMA-ES generations, " if o["explore"] else "")
+                  + f"{o['iterations']} iterations each",
                   budget_s=budget, warm_start=warm_start, tune_options={k: o[k] for k in TUNE_OPTIONS}, devices=n_dev,
                   structures=entries, evaluation=evaluation)
     return StudyReport(tuned, configs, _finite_or_none(report), provenance)

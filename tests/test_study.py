@@ -12,10 +12,9 @@ from jaxslider import cli
 from jaxslider.study import STRUCTURES, parse_structures, study
 from test_bad_input import refused
 
-# optimizer: Gauss-Newton rather than the study's L-BFGS (STUDY_TUNER), which compiles a reverse-mode
-# gradient: the fixture 49 s -> 36 s alone; L-BFGS has its own tests (test_lbfgs.py, test_robust_tuning.py)
+# optimizer: Gauss-Newton, as tune's default; explore 0: the orchestration is checked, not the CMA-ES phase
 SMALL = dict(budget=None, iterations=2, horizon=0.02, settle=0.005, duration=0.04, realizations=2, restarts=1,
-             test_realizations=4, progress=False, log=None, repair=0, optimizer="gn")  # repair: tests/test_stress.py
+             test_realizations=4, progress=False, log=None, repair=0, optimizer="gn", explore=0)  # repair: tests/test_stress.py
 
 
 @pytest.fixture(scope="module")
@@ -91,6 +90,7 @@ def test_structure_names_are_checked():
     (["--structures", "smc,fancy"], "unknown structure 'fancy'"),
     (["--budget", "-1"], "--budget = -1.0 must be finite and >= 0"),
     (["--budget", "nan"], "--budget = nan must be finite"),
+    (["--explore", "-1"], "--explore = -1 must be an integer >= 0"),
     (["--train-realizations", "0"], "--train-realizations = 0 must be an integer >= 1"),
     (["--realizations", "0"], "--realizations = 0 must be an integer >= 1"),
     (["--risk", "cvar:1.5"], "cvar:ALPHA"),
