@@ -42,6 +42,12 @@ def cdf_plot(ax, report) -> None:
         div = f", {100 * c['diverged_fraction']:.1f} % diverged" if c["diverged_fraction"] else ""
         ax.step(rms * 1e9, p, where="post", color=col, label=f"{_display(report, name)}{div}")
     ax.set_xscale("log")
+    lo, hi = ax.get_xlim()
+    if hi < 100 * lo:  # under two decades the default labels minor ticks too (2x10^0, 3x10^0, ...), overlapping
+        from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+        ax.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0) if hi >= 5 * lo else np.arange(1.0, 10.0)))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("tracking RMS |y - r| [nm]")
     ax.set_ylabel("fraction of realizations")
     ax.set_ylim(0, 1.02)
