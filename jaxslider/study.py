@@ -112,8 +112,19 @@ class StudyReport(NamedTuple):
                  f"held out: {r['evaluation']['count']} realizations (robustness --seed {r['test_seed']}), "
                  f"{r['evaluation']['duration_s']:g} s" + ("; the SMC structures started from the tuned smc-nocomp loop"
                                                            if r["warm_start"] else ""), _table(r["evaluation"]), "",
-                 f"{'structure':<20}{'tuned':>6}{'iter.':>7}{'stopped':>12}{'seconds':>9}{'best val. risk':>16}"
-                 f"{'stress corners failed':>23}"]
+                 f"after the {next(iter(r['structures'].values()))['held_out']['settle_s']:g} s settling window (the "
+                 f"tuning loss's; the table above includes the start-up), the same plants:",
+                 f"{'structure':<20}{'RMS mean':>10}{'p95':>9}{'p99':>9}{'worst':>9}{'chatter mean':>14}{'p99':>9}"
+                 f"   (nm; chatter: RMS of u_k - u_k-1, V)"]
+        nm = lambda x, w=9: f"{'-':>{w}}" if x is None else f"{x * 1e9:>{w}.3g}"
+        v = lambda x, w=9: f"{'-':>{w}}" if x is None else f"{x:>{w}.3g}"
+        for name, s in r["structures"].items():
+            t, c = s["held_out"]["tracking_rms_settled"], s["held_out"]["chatter"]
+            lines.append(f"{name:<20}{nm(t['mean'], 10)}{nm(t['p95'])}{nm(t['p99'])}{nm(t['max'])}{v(c['mean'], 14)}"
+                         f"{v(c['p99'])}")
+        lines += ["",
+                  f"{'structure':<20}{'tuned':>6}{'iter.':>7}{'stopped':>12}{'seconds':>9}{'best val. risk':>16}"
+                  f"{'stress corners failed':>23}"]
         for name, s in r["structures"].items():
             t, st = s["tuning"], s.get("stress")
             lines.append(f"{name:<20}{len(s['free']):>6}{t['iterations']:>7}{t['stopped']:>12}{t['seconds']:>9.0f}"
@@ -227,6 +238,13 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
     confs = [robustness.Configuration(n, STRUCTURES[n].description, tuned[n], configs[n]) for n in names]
     evaluation, _ = robustness.run_study(confs, plant, spec, test_realizations, test_seed, chunk=chunk, n_devices=n_dev,
                                          method=sampling, progress=progress)
+    from tuning.job import held_out_terms, settled_rms_stats
+    from tuning.objective import Objective
+    obj = Objective(settle=o["settle"], w_chatter=o["chatter_weight"])
+    for n in names:  # the tuning loss's window and chatter term on the same plants: the start-up left out
+        t, = held_out_terms([tuned[n]], plant, configs[n], spec, sampling, test_seed, test_realizations, n_dev, obj)
+        entries[n]["held_out"] = dict(settle_s=obj.settle, tracking_rms_settled=settled_rms_stats(t),
+                                      chatter=robustness.stats(t.chatter))
     report = dict(format="jaxslider.study/1", preset=None if stage else preset, stage_file=stage,
                   overrides=list(overrides), seed=seed, test_seed=test_seed,
                   budget=f"{budget:g} s each" if budget else (f"{o['explore']} CMA-ES generations, " if o["explore"] else "")

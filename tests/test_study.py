@@ -12,8 +12,9 @@ from jaxslider import cli
 from jaxslider.study import STRUCTURES, parse_structures, study
 from test_bad_input import refused
 
-# optimizer: Gauss-Newton, as tune's default; explore 0: the orchestration is checked, not the CMA-ES phase
-SMALL = dict(budget=None, iterations=2, horizon=0.02, settle=0.005, duration=0.04, realizations=2, restarts=1,
+# optimizer: Gauss-Newton, as tune's default; explore 0: the orchestration is checked, not the CMA-ES phase;
+# settle: one control period, the robustness study's skip (test_settled_window_of_one_period_is_robustness_rms)
+SMALL = dict(budget=None, iterations=2, horizon=0.02, settle=1e-4, duration=0.04, realizations=2, restarts=1,
              test_realizations=4, progress=False, log=None, repair=0, optimizer="gn", explore=0)  # repair: tests/test_stress.py
 
 
@@ -44,6 +45,19 @@ def test_report_table_and_files(two):
     assert (d / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for name in ("smc-nocomp", "smc-dob"):
         assert any(line.startswith(name) for line in res.text.splitlines())
+
+
+def test_settled_window_of_one_period_is_robustness_rms(two):
+    # the study's settled table comes from the tuner's validation program (tuning.job.held_out_terms), the
+    # robustness table from robustness.run_study: with the window after one period (dt = 1e-4 s), as the
+    # robustness metrics skip one period, two code paths give the same RMS on the same plants and noise
+    res, _ = two
+    for name, s in res.report["structures"].items():
+        settled, rob = s["held_out"]["tracking_rms_settled"], res.report["evaluation"]["configurations"][name]["tracking_rms"]
+        for k in ("mean", "p50", "p95", "p99", "max"):
+            assert settled[k] == pytest.approx(rob[k], rel=1e-9), (name, k)
+        assert s["held_out"]["settle_s"] == 1e-4 and s["held_out"]["chatter"]["mean"] > 0
+    assert "after the 0.0001 s settling window" in res.text
 
 
 def test_evaluation_is_robustness_bit_for_bit(two, capsys):
