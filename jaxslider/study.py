@@ -113,8 +113,8 @@ class StudyReport(NamedTuple):
                  f"held out: {r['evaluation']['count']} realizations (robustness --seed {r['test_seed']}), "
                  f"{r['evaluation']['duration_s']:g} s" + ("; the SMC structures started from the tuned smc-nocomp loop"
                                                            if r["warm_start"] else ""), _table(r["evaluation"]), "",
-                 f"after the {next(iter(r['structures'].values()))['held_out']['settle_s']:g} s settling window (the "
-                 f"tuning loss's; the table above includes the start-up), the same plants:",
+                 f"after the {next(iter(r['structures'].values()))['held_out']['settle_s']:g} s settling window "
+                 f"(--settle; the table above includes the start-up), the same plants:",
                  f"{'structure':<20}{'RMS mean':>10}{'p95':>9}{'p99':>9}{'worst':>9}{'chatter mean':>14}{'p99':>9}"
                  f"   (nm; chatter: RMS of u_k - u_k-1, V)"]
         nm = lambda x, w=9: f"{'-':>{w}}" if x is None else f"{x * 1e9:>{w}.3g}"
@@ -242,7 +242,7 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
     from tuning.job import held_out_terms, settled_rms_stats
     from tuning.objective import Objective
     obj = Objective(settle=o["settle"], w_chatter=o["chatter_weight"])
-    for n in names:  # the tuning loss's window and chatter term on the same plants: the start-up left out
+    for n in names:  # the RMS after --settle and the loss's chatter term on the same plants: the start-up left out
         t, = held_out_terms([tuned[n]], plant, configs[n], spec, sampling, test_seed, test_realizations, n_dev, obj)
         entries[n]["held_out"] = dict(settle_s=obj.settle, tracking_rms_settled=settled_rms_stats(t),
                                       chatter=robustness.stats(t.chatter))
