@@ -73,7 +73,7 @@ DEFAULT_STRUCTURES = "smc,smc-nocomp,smc-filtered,smc-adaptive,smc-dob,smc-eso,p
 LOOP_GAINS = ("p1", "p2", "p3", "p4", "p5", "K1", "K2", "gamma1", "gamma2", "Delta_bar")
 # no wall-clock limit by default: every structure is tuned as `jaxslider tune` tunes it (its CMA-ES islands,
 # then Gauss-Newton, the repair and the boundary search), deterministic for a seed. Under a 90 s budget the
-# 60 CMA-ES generations left 1-5 gradient iterations (105-140 s per SMC structure on `disturbed`, 2-core
+# 60 CMA-ES generations left 1-5 gradient iterations (107-140 s per SMC structure on `disturbed`, 2-core
 # CPU); without them the gradient from Table 1 left the SMC loops at 383-805 nm against 19 nm
 # (docs/observers.md, "With jaxslider tune's own tuner")
 DEFAULT_BUDGET = None  # [s] of tuning per structure
