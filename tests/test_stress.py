@@ -210,3 +210,67 @@ def test_the_boundary_search_takes_the_best_validating_chord_point_that_keeps_ev
         if kept:
             assert b["validation_c"][0] == pytest.approx(math.log(rms[b["t"]] / bound), abs=1e-9)
     assert len(set(picks)) > 1  # the requirement decided
+
+
+def test_the_starting_gains_anchor_the_boundary_search_when_nothing_validated_keeps_every_corner():
+    """`job.start_anchor` against plain rollouts: the starting gains' validation loss (`loop.rollout`, the
+    mean of `objective.trajectory_terms`), a requirement's c against numpy's quantile, and the corners
+    they fail under a driver limit set between the two corners' max |u|; not usable where they fail one
+    or a validation plant diverges. Then `boundary_search` from a start that fails a corner (capped=False): every chord point
+    is a candidate, whatever its risk against the start's."""
+    import dataclasses
+    import math
+    from typing import NamedTuple
+
+    import jax
+
+    from jaxslider.loop import rollout
+    from tuning.job import boundary_search, start_anchor
+    from tuning.objective import Objective, trajectory_terms
+    from tuning.realizations import VALIDATION, max_delay, realization_set
+    from tuning.risk import parse_requirement, parse_risk
+    gains, plant, cfg = get_preset("realistic")
+    cfg = dataclasses.replace(cfg, duration=0.03)
+    obj, spec, mean = Objective(settle=0.005), uncertainty.default_spec("realistic"), parse_risk("mean")
+    val = realization_set(spec, plant, 0, 2, VALIDATION)
+    corners = jax.tree.map(lambda a: a[:2], stress_set(spec, plant, 0, 0.01))
+    c2 = dataclasses.replace(cfg, max_delay=max(cfg.max_delay, max_delay(val), max_delay(corners)))
+
+    def terms(g, real):
+        return [trajectory_terms(rollout(g, jax.tree.map(lambda a: a[i], real.plants), c2, real.keys[i]),
+                                 real.plants.u_max[i], obj, c2) for i in range(2)]
+    on_val = terms(gains, val)
+    loss = float(np.mean([x.loss for x in on_val]))
+    rms = float(np.quantile([float(x.rms_error) for x in on_val], 0.99, method="inverted_cdf"))
+    u = [float(x.max_abs_u) for x in terms(gains, corners)]
+    assert u[0] != u[1]
+
+    class Res(NamedTuple):
+        gains: object
+        best_val_loss: float
+        val_constraints: tuple
+        stress_failed: tuple
+        feasible: bool
+    failing = Res(gains._replace(K1=gains.K1 * 3.0), 1e-9, (0.5,), (0, 1), False)
+    req = parse_requirement(f"rms<={2 * rms!r}")
+    limit = lambda v: corners._replace(plants=corners.plants._replace(u_max=np.full(2, v)))
+    a, usable = start_anchor(failing, gains, cfg, val, limit(max(u) * 1.01), 1, obj, mean, (req,), 0.99)
+    assert usable and float(a.gains.K1) == float(gains.K1) and a.stress_failed == () and a.feasible
+    assert a.best_val_loss == pytest.approx(loss, rel=1e-9)
+    assert a.val_constraints[0] == pytest.approx(math.log(0.5), abs=1e-9)
+    a, usable = start_anchor(failing, gains, cfg, val, limit(sum(u) / 2), 1, obj, mean, (req,), 0.99)
+    assert not usable and a.stress_failed == (int(np.argmax(u)),) and a.best_val_loss == pytest.approx(loss, rel=1e-9)
+    diverging = val._replace(plants=val.plants._replace(m=np.asarray(val.plants.m) * np.array([1.0, -1.0])))
+    a, usable = start_anchor(failing, gains, cfg, diverging, limit(max(u) * 1.01), 1, obj, mean, (), 0.99)
+    assert not usable and a.stress_failed == ()
+    # from a start that fails: capped, a point must validate below it; not capped, the least-risk point that keeps
+    # every corner, here under a limit every point meets
+    target = gains._replace(K1=gains.K1 * 3.0)
+    high = loss * 1e-6  # a start 'validating' far below every point: capped, none is a candidate
+    for capped, n_cand in ((True, 0), (False, 4)):
+        b = boundary_search(Res(gains, high, (), (0,), False), target, 2, 4, cfg, val, limit(np.inf), 1, obj, mean, (),
+                            0.99, capped=capped)
+        assert b["kept"] == (n_cand > 0)
+        if n_cand:
+            f = {p["t"]: p["validation_risk"] for p in b["points"]}
+            assert b["t"] == min(f, key=f.get)

@@ -115,7 +115,9 @@ class TuneReport(NamedTuple):
         """The tuning history figure (tuning.plots.plot_history); saved as PNG if path is given."""
         from .plots import plot_history
         r = self.report
-        how = (f"boundary search, t = {r['boundary']['t']:.2g}" if (r.get("boundary") or {}).get("kept") else
+        b = r.get("boundary") or {}
+        how = (f"boundary search{' from the start' if b.get('from_start') else ''}, t = {b['t']:.2g}" if b.get("kept") else
+               "the starting gains (they keep every stress corner)" if b.get("start_usable") else
                "repair pass" if (r.get("repair") or {}).get("kept") else
                "the best validated that keeps every stress corner" if (r.get("stress") or {}).get("skipped") else None)
         return plot_history(self.result.history, path, free=list(self.result.free), explored=self.result.explored,
@@ -213,7 +215,9 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         it fails as constraint realizations, `autotune(scenarios=)`; its gains are taken if they fail
         fewer corners, or none and validate better; 0: no second pass), boundary (N points on the line
         from the selection toward the best validated iterate when that one fails a corner, the best
-        that keeps every corner and validates lower selected, `boundary_search`; 0: none).
+        that keeps every corner and validates lower selected, `boundary_search`; when nothing validated,
+        repair included, keeps every corner, the line from the starting gains instead, `start_anchor`;
+        0: none).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
@@ -339,17 +343,25 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                                val_loss_unchecked=fixed.val_loss_unchecked, stress_failed=fixed.stress_failed,
                                val_constraints=fixed.val_constraints[:m], multipliers=fixed.multipliers[:m],
                                feasible=all(c <= 0 for c in fixed.val_constraints[:m]))
-    boundary = None
-    if o["boundary"] and corners is not None and target_failed and not res.stress_failed:
-        t_boundary = time.perf_counter()
-        boundary = boundary_search(res, target, len(target_failed), o["boundary"], cfg, val, corners, n_dev, obj, risk,
-                                   reqs, o["require_quantile"])
-        boundary["seconds"] = time.perf_counter() - t_boundary
+    boundary, t_boundary = None, time.perf_counter()
+    # nothing validated keeps every corner (the repair has no gradient on a corner that diverges): the line from
+    # the starting gains toward the best instead
+    anchor, usable = (start_anchor(res, gains0, cfg, val, corners, n_dev, obj, risk, reqs, o["require_quantile"])
+                      if o["boundary"] and corners is not None and res.stress_failed else (None, False))
+    if o["boundary"] and corners is not None and target_failed and (anchor is not None or not res.stress_failed):
+        base = res if anchor is None else anchor
+        boundary = boundary_search(base, target, len(target_failed), o["boundary"], cfg, val, corners, n_dev, obj, risk,
+                                   reqs, o["require_quantile"], capped=anchor is None or usable)
+        boundary.update(seconds=time.perf_counter() - t_boundary, from_start=anchor is not None,
+                        start_failed=None if anchor is None else len(anchor.stress_failed),
+                        start_usable=usable, selection_risk=float(res.best_val_loss))
         say(boundary_line(boundary))
         if boundary["kept"]:
             c = tuple(boundary["validation_c"])
-            res = res._replace(gains=boundary.pop("gains"), best_val_loss=boundary["validation_risk"], val_constraints=c,
-                               feasible=all(cj <= 0 for cj in c))
+            res = base._replace(gains=boundary.pop("gains"), best_val_loss=boundary["validation_risk"], val_constraints=c,
+                                feasible=all(cj <= 0 for cj in c), stress_failed=())
+        elif usable:  # the starting gains keep every corner, nothing better does
+            res = anchor
         boundary.pop("gains", None)
     t_tune = time.perf_counter() - t0
 
@@ -397,7 +409,10 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     if repair and repair["kept"]:
         note += f"; repair pass kept (its iteration {repair['best_iteration']})"
     if boundary and boundary["kept"]:
-        note += f"; boundary search: t = {boundary['t']:.3g} of the way to the best validated iterate"
+        note += (f"; boundary search: t = {boundary['t']:.3g} of the way " + ("from the starting gains " if boundary["from_start"]
+                 else "") + "to the best validated iterate")
+    elif boundary and boundary["start_usable"]:
+        note += "; the starting gains kept (nothing else validated keeps every stress corner)"
     if held:
         a = held["after"]["tracking_rms"]
         note += (f"; held-out tracking RMS mean {a['mean']:.3e} m, p95 {a['p95']:.3e} m over {n_test} realizations "
@@ -408,17 +423,18 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     return out._replace(text=format_report(out))
 
 
-def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev, obj, risk, reqs, q) -> dict:
-    """The selection's gains S keep every stress corner; the best validated iterate T (`target`) fails
-    some. On the chord g(t) = S^(1-t) T^t (per gain: geometric where both are > 0, else linear), t = 1/n
+def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev, obj, risk, reqs, q,
+                    capped: bool = True) -> dict:
+    """The selection's gains S keep every stress corner (or S are the starting gains: `start_anchor`); the
+    best validated iterate T (`target`) fails some. On the chord g(t) = S^(1-t) T^t (per gain: geometric where both are > 0, else linear), t = 1/n
     ... 1, the point of least validation risk that keeps every corner (within u_max, not diverged),
     every requirement S meets on validation and misses none of the others by more than S does, if it
-    validates below S (docs/tuning.md, "The boundary search"). Every point runs on the validation
+    validates below S (not capped: whatever its risk; for starting gains that fail corners too)
+    (docs/tuning.md, "The boundary search"). Every point runs on the validation
     plants; the corners run on the candidates in order of their risk until one keeps them all, which
     selects the same point as running every point on them. Returns the report's dict (t None where no
     point is kept; "gains" while kept; a point's corners_failed None where its corners did not run)."""
     import jax.numpy as jnp
-    from .risk import risk_value
     S = res.gains
     mix = lambda a, b, t: (a if a == b else math.exp((1 - t) * math.log(a) + t * math.log(b)) if a > 0 and b > 0
                            else (1 - t) * a + t * b)
@@ -427,17 +443,14 @@ def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev
                       for k in S._fields}) for t in ts]
     points, candidates = [], []
     for t, g, v in zip(ts, pts, _terms_on(pts, cfg, val, n_dev, obj)):
-        f = float(risk_value(jnp.asarray(v.loss), risk))
-        cs = [math.log(max(requirement_quantile(getattr(v, r.field), q), 1e-300) / r.bound) for r in reqs]  # risk.py's c
+        f, cs = _risk_and_c(v, risk, reqs, q)
         points.append(dict(t=float(t), validation_risk=f, corners_failed=None))
-        if (f < res.best_val_loss and not np.any(v.diverged)  # no requirement S meets broken, none it misses worse
+        if ((f < res.best_val_loss or not capped) and not np.any(v.diverged)  # no requirement S meets broken, none it misses worse
                 and all(cj <= max(c0, 0) for cj, c0 in zip(cs, res.val_constraints))):
             candidates.append((f, len(points) - 1, cs, g))
-    u_max = np.asarray(corners.plants.u_max)
     best = dict(t=None, validation_risk=float(res.best_val_loss), validation_c=list(res.val_constraints[:len(reqs)]))
     for f, i, cs, g in sorted(candidates, key=lambda c: c[:2]):
-        c, = _terms_on([g], cfg, corners, n_dev, obj)
-        points[i]["corners_failed"] = int(np.sum(np.asarray(c.diverged) | ~(np.asarray(c.max_abs_u) <= u_max)))
+        points[i]["corners_failed"] = len(_failed_corners(g, cfg, corners, n_dev, obj))
         if points[i]["corners_failed"] == 0:
             best = dict(t=points[i]["t"], validation_risk=f, validation_c=cs, gains=g)
             break
@@ -445,14 +458,50 @@ def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev
                 kept=best["t"] is not None, **best)
 
 
+def _risk_and_c(v, risk, reqs, q) -> tuple[float, list[float]]:
+    """The validation risk of per-realization terms v and each requirement's c = ln(Q_q / bound) (risk.py)."""
+    import jax.numpy as jnp
+    from .risk import risk_value
+    return (float(risk_value(jnp.asarray(v.loss), risk)),
+            [math.log(max(requirement_quantile(getattr(v, r.field), q), 1e-300) / r.bound) for r in reqs])
+
+
+def _failed_corners(g, cfg, corners, n_dev, obj) -> tuple[int, ...]:
+    """The stress corners gains g saturate (|u| > u_max) or diverge on (indices into `corners`)."""
+    c, = _terms_on([g], cfg, corners, n_dev, obj)
+    bad = np.asarray(c.diverged) | ~(np.asarray(c.max_abs_u) <= np.asarray(corners.plants.u_max))
+    return tuple(int(i) for i in np.flatnonzero(bad))
+
+
+def start_anchor(res, gains0, cfg, val, corners, n_dev, obj, risk, reqs, q):
+    """(`res` with the starting gains selected: their validation risk and requirements' c, `stress_failed`
+    the corners they fail; whether they could be selected: every corner kept, no validation plant
+    diverged). For a run where no validated iterate keeps every stress corner and the repair could not
+    either (a corner that diverges gives it no gradient: autotune's `scenarios`): the line from the
+    starting gains toward the best validated iterate (`boundary_search`; docs/tuning.md, "The boundary
+    search from the starting gains")."""
+    v, = _terms_on([gains0], cfg, val, n_dev, obj)
+    f, cs = _risk_and_c(v, risk, reqs, q)
+    failed = _failed_corners(gains0, cfg, corners, n_dev, obj)
+    return (res._replace(gains=gains0, best_val_loss=f, val_constraints=tuple(cs), stress_failed=failed,
+                         feasible=all(c <= 0 for c in cs)), not failed and not np.any(v.diverged))
+
+
 def boundary_line(b: dict) -> str:
     """The report's line for a boundary search (`boundary_search`)."""
     ran = sum(p["corners_failed"] is not None for p in b["points"])
-    return (f"boundary search: {len(b['points'])} points on the line from the selection toward the best validated "
+    start, usable = b.get("from_start"), b.get("start_usable")
+    where = ("the starting gains (" + ("which keep every corner" if usable else f"which fail {b['start_failed']} corner(s)"
+                                       if b["start_failed"] else "which diverge on a validation plant")
+             + "; nothing validated, repair included, keeps every corner)" if start else "the selection")
+    before = (f"{b['validation_risk_before']:.4g} for the starting gains and {b['selection_risk']:.4g} for the best"
+              if start else f"{b['validation_risk_before']:.4g}")
+    return (f"boundary search: {len(b['points'])} points on the line from {where} toward the best validated "
             f"iterate (which fails {b['target_failed']} corner(s)), the corners run on {ran} of them: "
             + (f"t = {b['t']:.3g} keeps every corner and validates at {b['validation_risk']:.4g} against "
-               f"{b['validation_risk_before']:.4g}: selected" if b["kept"] else
-               "none keeps every corner and validates better: the selection stands")
+               f"{before}: selected" if b["kept"] else
+               "none keeps every corner" + (" and validates better" if usable or not start else "") + ": "
+               + ("the starting gains are selected" if usable else "the selection stands"))
             + (f" ({b['seconds']:.0f} s)" if "seconds" in b else ""))
 
 

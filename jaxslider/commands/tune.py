@@ -74,7 +74,8 @@ def register(sub):
                         "%(default)s; 0: none)")
     p.add_argument("--boundary", type=int, default=d["boundary"], metavar="N",
                    help="when the best validated iterate fails a stress corner: N points on the line from the selection "
-                        "toward it, the best-validating one that keeps every corner selected (default %(default)s; 0: none)")
+                        "(from the starting gains if no validated iterate, repair included, keeps every corner) toward it, "
+                        "the best-validating one that keeps every corner selected (default %(default)s; 0: none)")
     p.add_argument("--devices", default=d["devices"], metavar="N",
                    help="devices to shard realizations over; results do not depend on it (default %(default)s: "
                         "one CPU device per core)")
