@@ -493,7 +493,7 @@ def boundary_line(b: dict) -> str:
     start, usable = b.get("from_start"), b.get("start_usable")
     where = ("the starting gains (" + ("which keep every corner" if usable else f"which fail {b['start_failed']} corner(s)"
                                        if b["start_failed"] else "which diverge on a validation plant")
-             + "; nothing validated, repair included, keeps every corner)" if start else "the selection")
+             + "; no validated iterate, repair included, kept every corner)" if start else "the selection")
     before = (f"{b['validation_risk_before']:.4g} for the starting gains and {b['selection_risk']:.4g} for the best"
               if start else f"{b['validation_risk_before']:.4g}")
     return (f"boundary search: {len(b['points'])} points on the line from {where} toward the best validated "
