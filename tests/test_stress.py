@@ -74,6 +74,10 @@ def test_tune_reports_the_corners_where_the_driver_limit_is_exceeded_and_their_c
     assert rp["scenarios"] == rp["failed_after"] and len(rp["scenarios"]) == 8 and not rp["kept"]
     assert rp["iterations"] == 2 and rp["scenario_c"] > 0
     assert "repair pass: the best validated iterate failed 8 corner(s)" in text and "not selected" in text, text
+    b = json.loads(report.read_text())["boundary"]  # then the line from the starting gains, which fail the same 8
+    assert b["from_start"] and b["start_failed"] == 8 and not b["start_usable"] and not b["kept"]
+    assert len(b["points"]) == 10 and all(p["corners_failed"] == 8 for p in b["points"] if p["corners_failed"] is not None)
+    assert "boundary search: 10 points on the line from the starting gains (which fail 8 corner(s)" in text, text
     s = json.loads(report.read_text())["stress"]
     j = uncertainty.load_spec(spec).names.index("u_max")  # the spec's own field order
     low = np.flatnonzero(uncertainty.stress_design(5)[:, j] < 0).tolist()

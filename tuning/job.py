@@ -494,7 +494,8 @@ def boundary_line(b: dict) -> str:
     where = ("the starting gains (" + ("which keep every corner" if usable else f"which fail {b['start_failed']} corner(s)"
                                        if b["start_failed"] else "which diverge on a validation plant")
              + "; no validated iterate, repair included, kept every corner)" if start else "the selection")
-    before = (f"{b['validation_risk_before']:.4g} for the starting gains and {b['selection_risk']:.4g} for the best"
+    before = (f"{b['validation_risk_before']:.4g} for the starting gains and {b['selection_risk']:.4g} for the "
+              "selection it replaces, which fails corners"
               if start else f"{b['validation_risk_before']:.4g}")
     return (f"boundary search: {len(b['points'])} points on the line from {where} toward the best validated "
             f"iterate (which fails {b['target_failed']} corner(s)), the corners run on {ran} of them: "
