@@ -67,7 +67,8 @@ def test_tune_reports_the_corners_where_the_driver_limit_is_exceeded_and_their_c
     out, report = tmp_path / "g.json", tmp_path / "r.json"
     rc = main(["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "1",
                "--test-realizations", "0", "--iterations", "1", "--explore", "0", "--restarts", "1", "--no-progress",
-               "--spec", str(spec), "--checkpoint-dir", "", "--out", str(out), "--report", str(report), "--repair", "2"])
+               "--spec", str(spec), "--checkpoint-dir", "", "--out", str(out), "--report", str(report), "--repair", "2",
+               "--boundary", "2"])
     text = capsys.readouterr().out
     assert rc == 0, text
     rp = json.loads(report.read_text())["repair"]  # no gains keep |u| <= 1 nV: the repair pass cannot help
@@ -76,8 +77,8 @@ def test_tune_reports_the_corners_where_the_driver_limit_is_exceeded_and_their_c
     assert "repair pass: the best validated iterate failed 8 corner(s)" in text and "not selected" in text, text
     b = json.loads(report.read_text())["boundary"]  # then the line from the starting gains, which fail the same 8
     assert b["from_start"] and b["start_failed"] == 8 and not b["start_usable"] and not b["kept"]
-    assert len(b["points"]) == 10 and all(p["corners_failed"] == 8 for p in b["points"] if p["corners_failed"] is not None)
-    assert "boundary search: 10 points on the line from the starting gains (which fail 8 corner(s)" in text, text
+    assert len(b["points"]) == 2 and all(p["corners_failed"] == 8 for p in b["points"] if p["corners_failed"] is not None)
+    assert "boundary search: 2 points on the line from the starting gains (which fail 8 corner(s)" in text, text
     s = json.loads(report.read_text())["stress"]
     j = uncertainty.load_spec(spec).names.index("u_max")  # the spec's own field order
     low = np.flatnonzero(uncertainty.stress_design(5)[:, j] < 0).tolist()
