@@ -15,7 +15,7 @@ from test_bad_input import refused
 # optimizer: Gauss-Newton, as tune's default; explore 0: the orchestration is checked, not the CMA-ES phase;
 # settle: one control period, the robustness study's skip (test_settled_window_of_one_period_is_robustness_rms)
 SMALL = dict(budget=None, iterations=2, horizon=0.02, settle=1e-4, duration=0.04, realizations=2, restarts=1,
-             test_realizations=4, progress=False, log=None, repair=0, optimizer="gn", explore=0)  # repair: tests/test_stress.py
+             test_realizations=4, progress=False, log=None, repair=0, boundary=0, optimizer="gn", explore=0)  # repair, boundary: tests/test_stress.py
 
 
 @pytest.fixture(scope="module")
