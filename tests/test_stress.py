@@ -279,3 +279,54 @@ def test_the_starting_gains_anchor_the_boundary_search_when_nothing_validated_ke
         if n_cand:
             f = {p["t"]: p["validation_risk"] for p in b["points"]}
             assert b["t"] == min(f, key=f.get)
+
+
+def test_the_boundary_search_halves_the_step_past_its_pick_toward_a_point_that_validates_lower():
+    """`boundary_search(refine=4)` against plain rollouts, on a chord (sigma halved) where the grid's pick
+    t = 0.25 keeps the corners under a driver limit set between its max |u| and that of t = 0.5, which
+    validates lower: each halving's midpoint of the bracket left, its loss and corners by `loop.rollout`,
+    taken (the bracket's lower end) iff it validates below the pick so far and keeps every corner."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    import jax
+
+    from jaxslider.loop import rollout
+    from tuning.job import boundary_search
+    from tuning.objective import Objective, trajectory_terms
+    from tuning.realizations import VALIDATION, max_delay, realization_set
+    from tuning.risk import parse_risk
+    gains, plant, cfg = get_preset("realistic")
+    cfg = dataclasses.replace(cfg, duration=0.03)
+    obj, spec = Objective(settle=0.005), uncertainty.default_spec("realistic")
+    target = gains._replace(sigma=gains.sigma * 0.5)
+    val = realization_set(spec, plant, 0, 2, VALIDATION)
+    corners = jax.tree.map(lambda a: a[:2], stress_set(spec, plant, 0, 0.01))
+    c2 = dataclasses.replace(cfg, max_delay=max(cfg.max_delay, max_delay(val), max_delay(corners)))
+    point = lambda t: gains._replace(sigma=float(gains.sigma) * 0.5 ** t)
+
+    def on(t):  # (mean validation loss, max |u| over the corners)
+        terms = [trajectory_terms(rollout(point(t), jax.tree.map(lambda a: a[i], r.plants), c2, r.keys[i]),
+                                  r.plants.u_max[i], obj, c2) for r in (val, corners) for i in range(2)]
+        return float(np.mean([x.loss for x in terms[:2]])), max(float(x.max_abs_u) for x in terms[2:])
+    (l1, u1), (l2, u2) = on(0.25), on(0.5)
+    assert l2 < l1 and u1 < u2  # the premise: the next grid point validates lower and needs more voltage
+    limit = (u1 + u2) / 2
+    lim = corners._replace(plants=corners.plants._replace(u_max=np.full(2, limit)))
+    res = SimpleNamespace(gains=gains, best_val_loss=1.0, val_constraints=())  # any point validates below S
+    b = boundary_search(res, target, 2, 4, cfg, val, lim, 1, obj, parse_risk("mean"), (), 0.99, refine=4)
+    assert b["points"][0]["corners_failed"] == 0 and b["points"][1]["corners_failed"] > 0
+    assert len(b["edge"]) == 4
+    lo, hi, best = 0.25, 0.5, l1
+    for p in b["edge"]:
+        assert p["t"] == (lo + hi) / 2
+        loss, u = on(p["t"])
+        assert p["validation_risk"] == pytest.approx(loss, rel=1e-9)
+        if loss < best and u <= limit:
+            lo, best = p["t"], loss
+            assert p["corners_failed"] == 0
+        else:
+            hi = p["t"]
+            assert p["corners_failed"] is None or p["corners_failed"] > 0
+    assert b["kept"] and b["t"] == lo and b["validation_risk"] == pytest.approx(best, rel=1e-9)
+    assert float(b["gains"].sigma) == pytest.approx(float(gains.sigma) * 0.5 ** lo, rel=1e-12)

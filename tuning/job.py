@@ -34,7 +34,7 @@ DEFAULTS = dict(
     risk="mean", require=(), require_quantile=0.99, restarts=2, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
     penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="gn", prune_at=10, explore=60,
-    islands=3, startup_weight="auto", stress=0.01, repair=6, boundary=10, search_seed=None,
+    islands=3, startup_weight="auto", stress=0.01, repair=6, boundary=10, boundary_refine=4, search_seed=None,
 )
 OPTIMIZERS = ("adam", "lbfgs", "gn")
 REPAIR_GAP = 1.05  # a stable pick validating more than this x the best's (unstable) starts a repair pass
@@ -116,7 +116,7 @@ class TuneReport(NamedTuple):
         from .plots import plot_history
         r = self.report
         b = r.get("boundary") or {}
-        how = (f"boundary search{' from the start' if b.get('from_start') else ''}, t = {b['t']:.2g}" if b.get("kept") else
+        how = (f"boundary search{' from the start' if b.get('from_start') else ''}, t = {b['t']:.3g}" if b.get("kept") else
                "the starting gains (they keep every stress corner)" if b.get("start_usable") else
                "repair pass" if (r.get("repair") or {}).get("kept") else
                "the best validated that keeps every stress corner" if (r.get("stress") or {}).get("skipped") else None)
@@ -217,7 +217,8 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         from the selection toward the best validated iterate when that one fails a corner, the best
         that keeps every corner and validates lower selected, `boundary_search`; when nothing validated,
         repair included, keeps every corner, the line from the starting gains instead, `start_anchor`;
-        0: none).
+        0: none), boundary_refine (halvings of the grid step past the boundary search's pick, toward
+        the next point where that one validates lower; 0: the grid alone).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
@@ -351,7 +352,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
     if o["boundary"] and corners is not None and target_failed and (anchor is not None or not res.stress_failed):
         base = res if anchor is None else anchor
         boundary = boundary_search(base, target, len(target_failed), o["boundary"], cfg, val, corners, n_dev, obj, risk,
-                                   reqs, o["require_quantile"], capped=anchor is None or usable)
+                                   reqs, o["require_quantile"], capped=anchor is None or usable, refine=o["boundary_refine"])
         boundary.update(seconds=time.perf_counter() - t_boundary, from_start=anchor is not None,
                         start_failed=None if anchor is None else len(anchor.stress_failed),
                         start_usable=usable, selection_risk=float(res.best_val_loss))
@@ -424,7 +425,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
 
 
 def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev, obj, risk, reqs, q,
-                    capped: bool = True) -> dict:
+                    capped: bool = True, refine: int = 0) -> dict:
     """The selection's gains S keep every stress corner (or S are the starting gains: `start_anchor`); the
     best validated iterate T (`target`) fails some. On the chord g(t) = S^(1-t) T^t (per gain: geometric where both are > 0, else linear), t = 1/n
     ... 1, the point of least validation risk that keeps every corner (within u_max, not diverged),
@@ -432,21 +433,28 @@ def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev
     validates below S (not capped: whatever its risk; for starting gains that fail corners too)
     (docs/tuning.md, "The boundary search"). Every point runs on the validation
     plants; the corners run on the candidates in order of their risk until one keeps them all, which
-    selects the same point as running every point on them. Returns the report's dict (t None where no
-    point is kept; "gains" while kept; a point's corners_failed None where its corners did not run)."""
+    selects the same point as running every point on them. Then, where the next grid point toward T
+    validates lower, `refine` halvings of the step between them (the edge: a midpoint replaces the pick
+    if it meets the same conditions and validates lower, else it bounds the step). Returns the report's
+    dict (t None where no point is kept; "gains" while kept; a point's corners_failed None where its
+    corners did not run; "edge": the halvings' points)."""
     import jax.numpy as jnp
     S = res.gains
     mix = lambda a, b, t: (a if a == b else math.exp((1 - t) * math.log(a) + t * math.log(b)) if a > 0 and b > 0
                            else (1 - t) * a + t * b)
+    chord = lambda t: type(S)(**{k: jnp.asarray(mix(float(getattr(S, k)), float(getattr(target, k)), t), jnp.float64)
+                                 for k in S._fields})
+
+    def candidate(v, f, cs, than):  # below `than` (None: any risk), no plant diverged, no requirement S meets broken,
+        return ((than is None or f < than) and not np.any(v.diverged)  # none it misses worse
+                and all(cj <= max(c0, 0) for cj, c0 in zip(cs, res.val_constraints)))
     ts = np.arange(1, n + 1) / n
-    pts = [type(S)(**{k: jnp.asarray(mix(float(getattr(S, k)), float(getattr(target, k)), t), jnp.float64)
-                      for k in S._fields}) for t in ts]
+    pts = [chord(t) for t in ts]
     points, candidates = [], []
     for t, g, v in zip(ts, pts, _terms_on(pts, cfg, val, n_dev, obj)):
         f, cs = _risk_and_c(v, risk, reqs, q)
         points.append(dict(t=float(t), validation_risk=f, corners_failed=None))
-        if ((f < res.best_val_loss or not capped) and not np.any(v.diverged)  # no requirement S meets broken, none it misses worse
-                and all(cj <= max(c0, 0) for cj, c0 in zip(cs, res.val_constraints))):
+        if candidate(v, f, cs, res.best_val_loss if capped else None):
             candidates.append((f, len(points) - 1, cs, g))
     best = dict(t=None, validation_risk=float(res.best_val_loss), validation_c=list(res.val_constraints[:len(reqs)]))
     for f, i, cs, g in sorted(candidates, key=lambda c: c[:2]):
@@ -454,7 +462,23 @@ def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev
         if points[i]["corners_failed"] == 0:
             best = dict(t=points[i]["t"], validation_risk=f, validation_c=cs, gains=g)
             break
-    return dict(points=points, target_failed=n_failed, validation_risk_before=float(res.best_val_loss),
+    edge = []
+    i = None if best["t"] is None else round(best["t"] * n)  # the pick's index + 1: the next grid point's index
+    if refine and i is not None and i < n and points[i]["validation_risk"] < best["validation_risk"]:
+        lo, hi = best["t"], points[i]["t"]
+        for _ in range(refine):
+            t = (lo + hi) / 2
+            g = chord(t)
+            v, = _terms_on([g], cfg, val, n_dev, obj)
+            f, cs = _risk_and_c(v, risk, reqs, q)
+            edge.append(dict(t=float(t), validation_risk=f, corners_failed=None))
+            if candidate(v, f, cs, best["validation_risk"]):
+                edge[-1]["corners_failed"] = len(_failed_corners(g, cfg, corners, n_dev, obj))
+            if edge[-1]["corners_failed"] == 0:
+                lo, best = t, dict(t=float(t), validation_risk=f, validation_c=cs, gains=g)
+            else:
+                hi = t
+    return dict(points=points, edge=edge, target_failed=n_failed, validation_risk_before=float(res.best_val_loss),
                 kept=best["t"] is not None, **best)
 
 
@@ -498,7 +522,8 @@ def boundary_line(b: dict) -> str:
               "selection it replaces, which fails corners"
               if start else f"{b['validation_risk_before']:.4g}")
     return (f"boundary search: {len(b['points'])} points on the line from {where} toward the best validated "
-            f"iterate (which fails {b['target_failed']} corner(s)), the corners run on {ran} of them: "
+            f"iterate (which fails {b['target_failed']} corner(s)), the corners run on {ran} of them"
+            + (f", then {len(b['edge'])} halvings of the step past the pick" if b.get("edge") else "") + ": "
             + (f"t = {b['t']:.3g} keeps every corner and validates at {b['validation_risk']:.4g} against "
                f"{before}: selected" if b["kept"] else
                "none keeps every corner" + (" and validates better" if usable or not start else "") + ": "
@@ -768,7 +793,8 @@ def check_options(o: dict) -> None:
             raise ValueError(f"--{name.replace('_', '-')} = {v!r} must be an integer >= {low}")
     for name, low in (("realizations", 1), ("test_realizations", 0), ("iterations", 1), ("patience", 0),
                       ("final_iterations", 0), ("restarts", 1), ("block", 0), ("validate_every", 1),
-                      ("prune_at", 0), ("explore", 0), ("islands", 1), ("repair", 0), ("boundary", 0)):
+                      ("prune_at", 0), ("explore", 0), ("islands", 1), ("repair", 0), ("boundary", 0),
+                      ("boundary_refine", 0)):
         integer(name, low)
     if o["val_realizations"] is not None:
         integer("val_realizations", 1)

@@ -76,6 +76,9 @@ def register(sub):
                    help="when the best validated iterate fails a stress corner: N points on the line from the selection "
                         "(from the starting gains if no validated iterate, repair included, keeps every corner) toward it, "
                         "the best-validating one that keeps every corner selected (default %(default)s; 0: none)")
+    p.add_argument("--boundary-refine", type=int, default=d["boundary_refine"], metavar="K",
+                   help="K halvings of the boundary search's step past its pick, toward the next point where that one "
+                        "validates lower: the edge to 1/(N 2^K) (default %(default)s; 0: the N points alone)")
     p.add_argument("--devices", default=d["devices"], metavar="N",
                    help="devices to shard realizations over; results do not depend on it (default %(default)s: "
                         "one CPU device per core)")
@@ -153,7 +156,7 @@ def run(args) -> int:
                    grad_quantizer=args.grad_quantizer, validate_every=args.validate_every, penalty=args.penalty,
                    require_start=args.require_start, risk_start=args.risk_start,
                    prune_at=args.prune_at, explore=args.explore, islands=args.islands, startup_weight=args.startup_weight,
-                   stress=args.stress, repair=args.repair, boundary=args.boundary, search_seed=args.search_seed)
+                   stress=args.stress, repair=args.repair, boundary=args.boundary, boundary_refine=args.boundary_refine, search_seed=args.search_seed)
     from tuning.job import check_freeze, check_options
     check_freeze(freeze)
     from tuning.risk import parse_requirement, parse_risk
