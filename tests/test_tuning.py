@@ -386,7 +386,8 @@ def test_tune_bad_input_is_one_line_exit_2(tmp_path, capsys, args, pattern):
 # compilation cache (tests/conftest.py). A requirement's bound is not compiled in: any max_error bound
 # runs the programs of the unmet-requirement test.
 CLI_TUNE = ["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "2",
-            "--test-realizations", "2", "--no-progress", "--repair", "0", "--explore", "6"]  # repair: test_stress.py
+            "--test-realizations", "2", "--no-progress", "--repair", "0", "--boundary", "0",
+            "--explore", "6"]  # repair, boundary: test_stress.py
 
 
 def test_tune_command_writes_gains_plot_and_resumes(tmp_path, capsys):
