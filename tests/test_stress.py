@@ -285,7 +285,9 @@ def test_the_boundary_search_halves_the_step_past_its_pick_toward_a_point_that_v
     """`boundary_search(refine=4)` against plain rollouts, on a chord (sigma halved) where the grid's pick
     t = 0.25 keeps the corners under a driver limit set between its max |u| and that of t = 0.5, which
     validates lower: each halving's midpoint of the bracket left, its loss and corners by `loop.rollout`,
-    taken (the bracket's lower end) iff it validates below the pick so far and keeps every corner."""
+    taken (the bracket's lower end) iff it validates below the pick so far and keeps every corner. Then
+    the same bracket as the line from S = t 0.25 to T = t 0.5 with one grid point (T, which fails): the
+    halvings start from S, which keeps every corner."""
     import dataclasses
     from types import SimpleNamespace
 
@@ -317,10 +319,10 @@ def test_the_boundary_search_halves_the_step_past_its_pick_toward_a_point_that_v
     b = boundary_search(res, target, 2, 4, cfg, val, lim, 1, obj, parse_risk("mean"), (), 0.99, refine=4)
     assert b["points"][0]["corners_failed"] == 0 and b["points"][1]["corners_failed"] > 0
     assert len(b["edge"]) == 4
-    lo, hi, best = 0.25, 0.5, l1
+    lo, hi, best, seen = 0.25, 0.5, l1, {}
     for p in b["edge"]:
         assert p["t"] == (lo + hi) / 2
-        loss, u = on(p["t"])
+        loss, u = seen[p["t"]] = on(p["t"])
         assert p["validation_risk"] == pytest.approx(loss, rel=1e-9)
         if loss < best and u <= limit:
             lo, best = p["t"], loss
@@ -330,3 +332,12 @@ def test_the_boundary_search_halves_the_step_past_its_pick_toward_a_point_that_v
             assert p["corners_failed"] is None or p["corners_failed"] > 0
     assert b["kept"] and b["t"] == lo and b["validation_risk"] == pytest.approx(best, rel=1e-9)
     assert float(b["gains"].sigma) == pytest.approx(float(gains.sigma) * 0.5 ** lo, rel=1e-12)
+    # no grid point kept, S keeping every corner: the same halvings between S and t = 1/n. Here S = the point
+    # at 0.25, T = at 0.5 and n = 1, so the midpoints are those above (t' = 4 (t - 0.25)), the same decisions
+    S2, T2 = point(0.25), point(0.5)
+    b2 = boundary_search(SimpleNamespace(gains=S2, best_val_loss=l1, val_constraints=()), T2, 2, 1, cfg, val, lim, 1,
+                         obj, parse_risk("mean"), (), 0.99, refine=4)
+    assert b2["points"][0]["corners_failed"] > 0 and [4 * (t - 0.25) for t in seen] == [p["t"] for p in b2["edge"]]
+    for p, (loss, u) in zip(b2["edge"], seen.values()):
+        assert p["validation_risk"] == pytest.approx(loss, rel=1e-6)
+    assert b2["kept"] and b2["t"] == 4 * (lo - 0.25) and b2["validation_risk"] == pytest.approx(best, rel=1e-6)

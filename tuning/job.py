@@ -435,7 +435,8 @@ def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev
     plants; the corners run on the candidates in order of their risk until one keeps them all, which
     selects the same point as running every point on them. Then, where the next grid point toward T
     validates lower, `refine` halvings of the step between them (the edge: a midpoint replaces the pick
-    if it meets the same conditions and validates lower, else it bounds the step). Returns the report's
+    if it meets the same conditions and validates lower, else it bounds the step); with no point kept
+    and S keeping every corner (capped), the same between S and t = 1/n. Returns the report's
     dict (t None where no point is kept; "gains" while kept; a point's corners_failed None where its
     corners did not run; "edge": the halvings' points)."""
     import jax.numpy as jnp
@@ -462,10 +463,10 @@ def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev
         if points[i]["corners_failed"] == 0:
             best = dict(t=points[i]["t"], validation_risk=f, validation_c=cs, gains=g)
             break
-    edge = []
-    i = None if best["t"] is None else round(best["t"] * n)  # the pick's index + 1: the next grid point's index
+    edge = []  # past the pick, or past S itself where it keeps every corner (capped) and no grid point is taken
+    i = round(best["t"] * n) if best["t"] is not None else 0 if capped else None  # the next grid point's index
     if refine and i is not None and i < n and points[i]["validation_risk"] < best["validation_risk"]:
-        lo, hi = best["t"], points[i]["t"]
+        lo, hi = best["t"] or 0.0, points[i]["t"]
         for _ in range(refine):
             t = (lo + hi) / 2
             g = chord(t)
