@@ -524,7 +524,9 @@ def boundary_line(b: dict) -> str:
               if start else f"{b['validation_risk_before']:.4g}")
     return (f"boundary search: {len(b['points'])} points on the line from {where} toward the best validated "
             f"iterate (which fails {b['target_failed']} corner(s)), the corners run on {ran} of them"
-            + (f", then {len(b['edge'])} halvings of the step past the pick" if b.get("edge") else "") + ": "
+            + (f", then {len(b['edge'])} halvings of the step past "
+               + ("the pick" if any(p["corners_failed"] == 0 for p in b["points"]) else "the line's start")
+               if b.get("edge") else "") + ": "
             + (f"t = {b['t']:.3g} keeps every corner and validates at {b['validation_risk']:.4g} against "
                f"{before}: selected" if b["kept"] else
                "none keeps every corner" + (" and validates better" if usable or not start else "") + ": "
