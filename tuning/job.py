@@ -217,8 +217,9 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         from the selection toward the best validated iterate when that one fails a corner, the best
         that keeps every corner and validates lower selected, `boundary_search`; when nothing validated,
         repair included, keeps every corner, the line from the starting gains instead, `start_anchor`;
-        0: none), boundary_refine (halvings of the grid step past the boundary search's pick, toward
-        the next point where that one validates lower; 0: the grid alone).
+        0: none), boundary_refine (halvings of the grid step past the boundary search's pick, or past
+        S where no grid point keeps the corners, toward the next point where that one validates
+        lower; 0: the grid alone).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).

@@ -77,8 +77,9 @@ def register(sub):
                         "(from the starting gains if no validated iterate, repair included, keeps every corner) toward it, "
                         "the best-validating one that keeps every corner selected (default %(default)s; 0: none)")
     p.add_argument("--boundary-refine", type=int, default=d["boundary_refine"], metavar="K",
-                   help="K halvings of the boundary search's step past its pick, toward the next point where that one "
-                        "validates lower: the edge to 1/(N 2^K) (default %(default)s; 0: the N points alone)")
+                   help="K halvings of the boundary search's step past its pick (past its start where no point keeps the "
+                        "corners), toward the next point where that one validates lower: the edge to 1/(N 2^K) "
+                        "(default %(default)s; 0: the N points alone)")
     p.add_argument("--devices", default=d["devices"], metavar="N",
                    help="devices to shard realizations over; results do not depend on it (default %(default)s: "
                         "one CPU device per core)")
