@@ -447,8 +447,10 @@ def boundary_search(res, target, n_failed: int, n: int, cfg, val, corners, n_dev
     chord = lambda t: type(S)(**{k: jnp.asarray(mix(float(getattr(S, k)), float(getattr(target, k)), t), jnp.float64)
                                  for k in S._fields})
 
-    def candidate(v, f, cs, than):  # below `than` (None: any risk), no plant diverged, no requirement S meets broken,
-        return ((than is None or f < than) and not np.any(v.diverged)  # none it misses worse
+    def candidate(v, f, cs, than):
+        """Below `than` (None: any risk), no validation plant diverged, no requirement S meets broken
+        and none it misses missed by more."""
+        return ((than is None or f < than) and not np.any(v.diverged)
                 and all(cj <= max(c0, 0) for cj, c0 in zip(cs, res.val_constraints)))
     ts = np.arange(1, n + 1) / n
     pts = [chord(t) for t in ts]
