@@ -81,7 +81,7 @@ DEFAULT_REALIZATIONS = 256  # held out, as `jaxslider robustness`
 # the tuner's options a study passes on (the same for every structure); the others keep tune's defaults
 TUNE_OPTIONS = ("realizations", "iterations", "horizon", "risk", "lr", "restarts", "patience", "settle",
                 "chatter_weight", "grad_quantizer", "optimizer", "explore", "islands", "stress", "repair", "boundary",
-                "boundary_refine")
+                "boundary_refine", "targets")
 
 
 def parse_structures(raw) -> list[str]:

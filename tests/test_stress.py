@@ -58,7 +58,9 @@ def test_the_corners_sit_at_each_fields_quantiles():
 def test_tune_reports_the_corners_where_the_driver_limit_is_exceeded_and_their_common_level(tmp_path, capsys):
     """u_max is 1 nV on the corners where its column of the design is low (any control action exceeds
     it) and 1 kV elsewhere (never reached): exactly those 8 of 16 corners fail, and u_max low is the
-    one level they share (any other column is balanced within them)."""
+    one level they share (any other column is balanced within them). Every iterate is validated, so the
+    second best fails the same corners and the repair and the search run toward it too (`targets`):
+    neither way helps, and the first stands."""
     import json
     spec = tmp_path / "spec.json"
     spec.write_text(json.dumps({"params": {
@@ -66,11 +68,16 @@ def test_tune_reports_the_corners_where_the_driver_limit_is_exceeded_and_their_c
         **{f: {"dist": "normal", "std": 0.01, "relative": True} for f in ("m", "c", "R", "L")}}}))
     out, report = tmp_path / "g.json", tmp_path / "r.json"
     rc = main(["tune", "--horizon", "0.02", "--settle", "0.005", "--duration", "0.03", "--realizations", "1",
-               "--test-realizations", "0", "--iterations", "1", "--explore", "0", "--restarts", "1", "--no-progress",
+               "--test-realizations", "0", "--explore", "0", "--restarts", "1", "--no-progress",
                "--spec", str(spec), "--checkpoint-dir", "", "--out", str(out), "--report", str(report), "--repair", "2",
-               "--boundary", "2"])
+               "--boundary", "2", "--iterations", "2", "--validate-every", "1"])
     text = capsys.readouterr().out
     assert rc == 0, text
+    t = json.loads(report.read_text())["targets"]
+    assert [(x["failed"], x["result_failed"], x["selected"]) for x in t] == [(8, 8, True), (8, 8, False)], t
+    assert t[0]["validation_risk"] <= t[1]["validation_risk"]
+    assert "target 2: repair: the selection fails 8 stress corner(s)" in text and "targets: the repair and the " \
+        "boundary search ran toward the best validated iterate" in text and "the first's result selected" in text, text
     rp = json.loads(report.read_text())["repair"]  # no gains keep |u| <= 1 nV: the repair pass cannot help
     assert rp["scenarios"] == rp["failed_after"] and len(rp["scenarios"]) == 8 and not rp["kept"]
     assert rp["iterations"] == 2 and rp["scenario_c"] > 0

@@ -365,6 +365,8 @@ def test_tuner_refuses_bad_settings(small_problem):
     (["--islands", "0"], r"--islands = 0 must be an integer >= 1"),
     (["--boundary", "-1"], r"--boundary = -1 must be an integer >= 0"),
     (["--boundary-refine", "-1"], r"--boundary-refine = -1 must be an integer >= 0"),
+    (["--targets", "0"], r"--targets = 0 must be an integer >= 1"),
+    (["--targets", "3"], r"--targets = 3 must be 1 or 2"),
     (["--repair", "-1"], r"--repair = -1 must be an integer >= 0"),
     (["--search-seed", "-1"], r"--search-seed: -1 is outside its allowed range"),
     (["--startup-weight", "1.5"], r"--startup-weight = 1.5 must be 'auto' or a number in \[0, 1\]"),

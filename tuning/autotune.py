@@ -267,6 +267,10 @@ class TuneResult(NamedTuple):
     stress_failed: tuple = ()  # indices of the stress corners the selected gains fail
     unchecked_gains: object = None  # the best validated gains before the stress check (== gains if it passed)
     unchecked_failed: tuple = ()  # indices of the stress corners those fail
+    runner_up: object = None  # the second best validated gains (rank 1 of the selection order) where both it and
+    #                           the best fail a stress corner; None otherwise
+    runner_up_failed: tuple = ()  # indices of the stress corners those fail
+    runner_up_val: float = math.nan  # their validation risk
 
 
 def _history_arrays(h: dict, r: int, m: int) -> History:
@@ -864,7 +868,7 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
     save()
     gains_type = type(gains0)
     skipped, unchecked, failed, unchecked_failed = 0, state["best_val"], (), ()
-    unchecked_best = dict(state["best"])
+    unchecked_best, runner_up = dict(state["best"]), None
     if stress is not None and state["validated"]:
         bad_of = {}  # (k, r) -> (G,) corners failed
 
@@ -883,11 +887,17 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
         # if the path left the corners' stable region, its start may still keep them (the boundary search
         # then walks the line between the two)
         path_start = lambda best: min((e for e in state["validated"] if e[3] == best[3]), key=lambda e: e[2])
-        pick, skipped = _stress_pick(state["validated"], lambda c: tuple(hist["gains"][n][c[2]][c[3]] for n in fields),
-                                     stress_failures, path_start)
+        gains_of = lambda c: tuple(hist["gains"][n][c[2]][c[3]] for n in fields)
+        pick, skipped = _stress_pick(state["validated"], gains_of, stress_failures, path_start)
         failed = tuple(np.flatnonzero(bad_of[(pick[2], pick[3])]).tolist())
         first = min(state["validated"])  # the best before the check (rank 0 of the pick's order)
         unchecked_failed = tuple(np.flatnonzero(bad_of[(first[2], first[3])]).tolist())
+        # rank 1, run on the corners whenever rank 0 fails one: a second target for the repair and the
+        # boundary search where it fails one too (tune's `targets`)
+        second = next((e for e in sorted(state["validated"]) if gains_of(e) != gains_of(first)), None)
+        if unchecked_failed and second is not None and bad_of.get((second[2], second[3]), np.zeros(1)).any():
+            runner_up = (tuple(np.flatnonzero(bad_of[(second[2], second[3])]).tolist()), second[4],
+                         {n: hist["gains"][n][second[2]][second[3]] for n in fields})
         if skipped:
             k_p, r_p = pick[2], pick[3]
             state.update(best_key=pick[:2], best_val=pick[4], best_iter=k_p, best_restart=r_p, best_c=pick[5:],
@@ -901,7 +911,9 @@ def autotune(gains0, plant, config, *, specs: dict[str, Range] = GAIN_SPECS, obj
                       best_restart=r, feasible=all(c <= 0 for c in best_c), val_constraints=best_c,
                       multipliers=tuple(np.asarray(state["lam"]).reshape(R, m)[r].tolist()), explored=explored,
                       stress_skipped=skipped, val_loss_unchecked=unchecked, stress_failed=failed,
-                      unchecked_gains=to_gains(unchecked_best), unchecked_failed=unchecked_failed)
+                      unchecked_gains=to_gains(unchecked_best), unchecked_failed=unchecked_failed,
+                      **({} if runner_up is None else dict(runner_up_failed=runner_up[0], runner_up_val=float(runner_up[1]),
+                                                           runner_up=to_gains(runner_up[2]))))
 
 
 def _stress_pick(validated: list, gains_of: Callable, failures: Callable, anchor: Callable | None = None):

@@ -34,7 +34,7 @@ DEFAULTS = dict(
     risk="mean", require=(), require_quantile=0.99, restarts=2, spread=0.5, devices="auto", seed=0,
     test_seed=None, budget=None, block=100, grad_quantizer="noise", validate_every=2,
     penalty=1.0, require_start=0.5, risk_start=0.5, optimizer="gn", prune_at=10, explore=60,
-    islands=3, startup_weight="auto", stress=0.01, repair=6, boundary=10, boundary_refine=4, search_seed=None,
+    islands=3, startup_weight="auto", stress=0.01, repair=6, boundary=10, boundary_refine=4, targets=2, search_seed=None,
 )
 OPTIMIZERS = ("adam", "lbfgs", "gn")
 REPAIR_GAP = 1.05  # a stable pick validating more than this x the best's (unstable) starts a repair pass
@@ -219,7 +219,9 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         repair included, keeps every corner, the line from the starting gains instead, `start_anchor`;
         0: none), boundary_refine (halvings of the grid step past the boundary search's pick, or past
         S where no grid point keeps the corners, toward the next point where that one validates
-        lower; 0: the grid alone).
+        lower; 0: the grid alone), targets (2: where the best validated iterate and the second best
+        both fail a corner, the repair and the boundary search run toward each and the better result
+        is selected, fewer corners failed first; 1: toward the best alone).
       setup_done: (gains0, plant, config) already made (the command line validates them first).
       freeze: gains kept fixed (default `default_frozen`); bounds: {name: (low, high)} (merged over
         `default_bounds`).
@@ -311,60 +313,84 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         + f"validation risk {res.best_val_loss:.4g} at iteration {res.best_iteration} (restart {res.best_restart})"
         + (f"; the best validated, {res.val_loss_unchecked:.4g}, fails {len(res.unchecked_failed)} corner(s)"
            if res.stress_skipped else ""))
-    repair = None
-    target, target_failed = res.unchecked_gains, res.unchecked_failed  # the first pass's best, before the corners
-    # no validated iterate keeps every corner, or the first that does validates more than REPAIR_GAP x worse than
-    # the best: from the best, the corners it fails as constraints
-    far = bool(res.stress_skipped) and res.best_val_loss > REPAIR_GAP * res.val_loss_unchecked
-    if (res.stress_failed or far) and o["repair"]:
-        from .realizations import Realizations
-        failing = Realizations(*jax.tree.map(lambda a: np.asarray(a)[list(res.unchecked_failed)], corners))
-        # under a budget the repair takes what is left of it, and at least a quarter of it
-        left = None if o["budget"] is None else max(o["budget"] - (time.perf_counter() - t0), 0.25 * o["budget"])
-        why = (f"the selection fails {len(res.stress_failed)} stress corner(s) and no validated iterate keeps them all"
-               if res.stress_failed else f"the first validated iterate that keeps every stress corner validates at "
-               f"{res.best_val_loss:.4g} against the best's {res.val_loss_unchecked:.4g}, which fails "
-               f"{len(res.unchecked_failed)}")
-        say(f"repair: {why}; {o['repair']} iterations from the best with those corners as constraints")
-        t_repair = time.perf_counter()
-        fixed = autotune(res.unchecked_gains, plant, stages[-1][0], stages=((stages[-1][0], o["repair"]),),
-                         time_budget=left, scenarios=failing, **common)
-        kept = (len(fixed.stress_failed) < len(res.stress_failed)
-                or (not fixed.stress_failed and not res.stress_failed and fixed.best_val_loss < res.best_val_loss))
-        repair = dict(iterations=int(len(fixed.history.iteration)), stopped=fixed.stopped,
-                      seconds=time.perf_counter() - t_repair, scenarios=list(res.unchecked_failed),
-                      failed_after=list(fixed.stress_failed), best_iteration=fixed.best_iteration, kept=kept,
-                      validation_risk=fixed.best_val_loss, validation_risk_before=res.best_val_loss,
-                      scenario_c=max(fixed.val_constraints[len(reqs):]))
-        say(f"repair: {repair['iterations']} iterations ({fixed.stopped}) in {repair['seconds']:.0f} s; its selection "
-            f"fails {len(fixed.stress_failed)} corner(s), validation risk {fixed.best_val_loss:.4g} against {res.best_val_loss:.4g}: "
-            + ("kept" if kept else "not kept (no fewer, no better)"))
-        if kept:  # the selection is the repair's; the history stays the first pass's (the report's "repair")
-            m = len(reqs)
-            res = res._replace(gains=fixed.gains, best_val_loss=fixed.best_val_loss, stress_skipped=fixed.stress_skipped,
-                               val_loss_unchecked=fixed.val_loss_unchecked, stress_failed=fixed.stress_failed,
-                               val_constraints=fixed.val_constraints[:m], multipliers=fixed.multipliers[:m],
-                               feasible=all(c <= 0 for c in fixed.val_constraints[:m]))
-    boundary, t_boundary = None, time.perf_counter()
-    # nothing validated keeps every corner (the repair has no gradient on a corner that diverges): the line from
-    # the starting gains toward the best instead
-    anchor, usable = (start_anchor(res, gains0, cfg, val, corners, n_dev, obj, risk, reqs, o["require_quantile"])
-                      if o["boundary"] and corners is not None and res.stress_failed else (None, False))
-    if o["boundary"] and corners is not None and target_failed and (anchor is not None or not res.stress_failed):
-        base = res if anchor is None else anchor
-        boundary = boundary_search(base, target, len(target_failed), o["boundary"], cfg, val, corners, n_dev, obj, risk,
-                                   reqs, o["require_quantile"], capped=anchor is None or usable, refine=o["boundary_refine"])
-        boundary.update(seconds=time.perf_counter() - t_boundary, from_start=anchor is not None,
-                        start_failed=None if anchor is None else len(anchor.stress_failed),
-                        start_usable=usable, selection_risk=float(res.best_val_loss))
-        say(boundary_line(boundary))
-        if boundary["kept"]:
-            c = tuple(boundary["validation_c"])
-            res = base._replace(gains=boundary.pop("gains"), best_val_loss=boundary["validation_risk"], val_constraints=c,
-                                feasible=all(cj <= 0 for cj in c), stress_failed=())
-        elif usable:  # the starting gains keep every corner, nothing better does
-            res = anchor
-        boundary.pop("gains", None)
+    def recover(res, say):
+        """The repair pass and the boundary search toward res.unchecked_gains (the target T, a validated
+        iterate failing corners): (the selection, the repair's report or None, the search's or None)."""
+        repair = boundary = None
+        target, target_failed = res.unchecked_gains, res.unchecked_failed  # the first pass's best, before the corners
+        # no validated iterate keeps every corner, or the first that does validates more than REPAIR_GAP x worse than
+        # the best: from the best, the corners it fails as constraints
+        far = bool(res.stress_skipped) and res.best_val_loss > REPAIR_GAP * res.val_loss_unchecked
+        if (res.stress_failed or far) and o["repair"]:
+            from .realizations import Realizations
+            failing = Realizations(*jax.tree.map(lambda a: np.asarray(a)[list(res.unchecked_failed)], corners))
+            # under a budget the repair takes what is left of it, and at least a quarter of it
+            left = None if o["budget"] is None else max(o["budget"] - (time.perf_counter() - t0), 0.25 * o["budget"])
+            why = (f"the selection fails {len(res.stress_failed)} stress corner(s) and no validated iterate keeps them all"
+                   if res.stress_failed else f"the first validated iterate that keeps every stress corner validates at "
+                   f"{res.best_val_loss:.4g} against the best's {res.val_loss_unchecked:.4g}, which fails "
+                   f"{len(res.unchecked_failed)}")
+            say(f"repair: {why}; {o['repair']} iterations from the best with those corners as constraints")
+            t_repair = time.perf_counter()
+            fixed = autotune(res.unchecked_gains, plant, stages[-1][0], stages=((stages[-1][0], o["repair"]),),
+                             time_budget=left, scenarios=failing, **common)
+            kept = (len(fixed.stress_failed) < len(res.stress_failed)
+                    or (not fixed.stress_failed and not res.stress_failed and fixed.best_val_loss < res.best_val_loss))
+            repair = dict(iterations=int(len(fixed.history.iteration)), stopped=fixed.stopped,
+                          seconds=time.perf_counter() - t_repair, scenarios=list(res.unchecked_failed),
+                          failed_after=list(fixed.stress_failed), best_iteration=fixed.best_iteration, kept=kept,
+                          validation_risk=fixed.best_val_loss, validation_risk_before=res.best_val_loss,
+                          scenario_c=max(fixed.val_constraints[len(reqs):]))
+            say(f"repair: {repair['iterations']} iterations ({fixed.stopped}) in {repair['seconds']:.0f} s; its selection "
+                f"fails {len(fixed.stress_failed)} corner(s), validation risk {fixed.best_val_loss:.4g} against {res.best_val_loss:.4g}: "
+                + ("kept" if kept else "not kept (no fewer, no better)"))
+            if kept:  # the selection is the repair's; the history stays the first pass's (the report's "repair")
+                m = len(reqs)
+                res = res._replace(gains=fixed.gains, best_val_loss=fixed.best_val_loss, stress_skipped=fixed.stress_skipped,
+                                   val_loss_unchecked=fixed.val_loss_unchecked, stress_failed=fixed.stress_failed,
+                                   val_constraints=fixed.val_constraints[:m], multipliers=fixed.multipliers[:m],
+                                   feasible=all(c <= 0 for c in fixed.val_constraints[:m]))
+        boundary, t_boundary = None, time.perf_counter()
+        # nothing validated keeps every corner (the repair has no gradient on a corner that diverges): the line from
+        # the starting gains toward the best instead
+        anchor, usable = (start_anchor(res, gains0, cfg, val, corners, n_dev, obj, risk, reqs, o["require_quantile"])
+                          if o["boundary"] and corners is not None and res.stress_failed else (None, False))
+        if o["boundary"] and corners is not None and target_failed and (anchor is not None or not res.stress_failed):
+            base = res if anchor is None else anchor
+            boundary = boundary_search(base, target, len(target_failed), o["boundary"], cfg, val, corners, n_dev, obj, risk,
+                                       reqs, o["require_quantile"], capped=anchor is None or usable, refine=o["boundary_refine"])
+            boundary.update(seconds=time.perf_counter() - t_boundary, from_start=anchor is not None,
+                            start_failed=None if anchor is None else len(anchor.stress_failed),
+                            start_usable=usable, selection_risk=float(res.best_val_loss))
+            say(boundary_line(boundary))
+            if boundary["kept"]:
+                c = tuple(boundary["validation_c"])
+                res = base._replace(gains=boundary.pop("gains"), best_val_loss=boundary["validation_risk"], val_constraints=c,
+                                    feasible=all(cj <= 0 for cj in c), stress_failed=())
+            elif usable:  # the starting gains keep every corner, nothing better does
+                res = anchor
+            boundary.pop("gains", None)
+        return res, repair, boundary
+
+    # the repair and the search from the best validated iterate, and from the second best where it fails a
+    # corner too (`targets`): a near tie between the two decides their order, and both ways are taken
+    first = res
+    tries = [res] + ([res._replace(unchecked_gains=res.runner_up, unchecked_failed=res.runner_up_failed,
+                                   val_loss_unchecked=res.runner_up_val)]
+                     if o["targets"] > 1 and res.runner_up is not None else [])
+    outcomes = [recover(r, say if i == 0 else (lambda line: say("target 2: " + line))) for i, r in enumerate(tries)]
+    rank = lambda out: (len(out[0].stress_failed), not out[0].feasible, out[0].best_val_loss)
+    pick = min(range(len(outcomes)), key=lambda i: rank(outcomes[i]))
+    res, repair, boundary = outcomes[pick]
+    if pick and not (repair and repair["kept"]):  # "the best validated" stays the first pass's best
+        res = res._replace(unchecked_gains=first.unchecked_gains, unchecked_failed=first.unchecked_failed,
+                           val_loss_unchecked=first.val_loss_unchecked)
+    targets = None if len(tries) == 1 else [
+        dict(validation_risk=float(r.val_loss_unchecked), failed=len(r.unchecked_failed), selected=i == pick,
+             result_risk=float(out[0].best_val_loss), result_failed=len(out[0].stress_failed))
+        for i, (r, out) in enumerate(zip(tries, outcomes))]
+    if targets:
+        say(targets_line(targets))
     t_tune = time.perf_counter() - t0
 
     t1 = time.perf_counter()
@@ -403,7 +429,8 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
                                                                          if k != "trace"},
                               validation_diverged=int(h.val_diverged[res.best_iteration]) if res.best_iteration >= 0
                               else n_val),
-                  held_out=held, stress=stress, repair=repair, boundary=boundary, requirements=requirements, evaluation_seconds=t_eval,
+                  held_out=held, stress=stress, repair=repair, boundary=boundary, targets=targets,
+                  requirements=requirements, evaluation_seconds=t_eval,
                   gains={"before": _floats(gains0), "after": _floats(res.gains)})
     note = (f"jaxslider tune ({where}): risk {risk}, {len(h.iteration)} iterations ({res.stopped}), best on validation at "
             f"{res.best_iteration}; {n_train} training / {n_val} validation realizations, horizon {o['horizon']:g} s; "
@@ -513,6 +540,17 @@ def start_anchor(res, gains0, cfg, val, corners, n_dev, obj, risk, reqs, q):
     failed = _failed_corners(gains0, cfg, corners, n_dev, obj)
     return (res._replace(gains=gains0, best_val_loss=f, val_constraints=tuple(cs), stress_failed=failed,
                          feasible=all(c <= 0 for c in cs)), not failed and not np.any(v.diverged))
+
+
+def targets_line(targets: list) -> str:
+    """The report's line for the two targets of the repair and the boundary search (`tune`'s `targets`)."""
+    a, b = targets
+    won, lost = (b, a) if b["selected"] else (a, b)
+    end = lambda t: f"{t['result_risk']:.4g}" + (f" (failing {t['result_failed']} corner(s))" if t["result_failed"] else "")
+    return (f"targets: the repair and the boundary search ran toward the best validated iterate ({a['validation_risk']:.4g}, "
+            f"failing {a['failed']} corner(s)) and toward the second best ({b['validation_risk']:.4g}, failing "
+            f"{b['failed']}): the {'second' if b['selected'] else 'first'}'s result selected, validation risk "
+            f"{end(won)} against {end(lost)}")
 
 
 def boundary_line(b: dict) -> str:
@@ -728,6 +766,8 @@ def stress_lines(report: dict) -> list[str]:
               + ("selected" if rp["kept"] else "not selected")] if rp else []
     if report.get("boundary"):
         repair.append(boundary_line(report["boundary"]))
+    if report.get("targets"):
+        repair.append(targets_line(report["targets"]))
     if not a["failed"]:
         return [f"{head}: the tuned gains keep all within u_max{skipped}, worst tracking RMS {a['worst_rms']:.3e} m; "
                 f"{before}"] + repair
@@ -800,8 +840,10 @@ def check_options(o: dict) -> None:
     for name, low in (("realizations", 1), ("test_realizations", 0), ("iterations", 1), ("patience", 0),
                       ("final_iterations", 0), ("restarts", 1), ("block", 0), ("validate_every", 1),
                       ("prune_at", 0), ("explore", 0), ("islands", 1), ("repair", 0), ("boundary", 0),
-                      ("boundary_refine", 0)):
+                      ("boundary_refine", 0), ("targets", 1)):
         integer(name, low)
+    if o["targets"] > 2:
+        raise ValueError(f"--targets = {o['targets']!r} must be 1 or 2")
     if o["val_realizations"] is not None:
         integer("val_realizations", 1)
     if o["search_seed"] is not None:

@@ -80,6 +80,10 @@ def register(sub):
                    help="K halvings of the boundary search's step past its pick (past its start where no point keeps the "
                         "corners), toward the next point where that one validates lower: the edge to 1/(N 2^K) "
                         "(default %(default)s; 0: the N points alone)")
+    p.add_argument("--targets", type=int, default=d["targets"], metavar="K",
+                   help="2: where the best validated iterate and the second best both fail a stress corner, the repair "
+                        "and the boundary search run toward each and the better result is selected (a near tie between "
+                        "the two no longer decides the gains); 1: toward the best alone (default %(default)s)")
     p.add_argument("--devices", default=d["devices"], metavar="N",
                    help="devices to shard realizations over; results do not depend on it (default %(default)s: "
                         "one CPU device per core)")
@@ -157,7 +161,8 @@ def run(args) -> int:
                    grad_quantizer=args.grad_quantizer, validate_every=args.validate_every, penalty=args.penalty,
                    require_start=args.require_start, risk_start=args.risk_start,
                    prune_at=args.prune_at, explore=args.explore, islands=args.islands, startup_weight=args.startup_weight,
-                   stress=args.stress, repair=args.repair, boundary=args.boundary, boundary_refine=args.boundary_refine, search_seed=args.search_seed)
+                   stress=args.stress, repair=args.repair, boundary=args.boundary, boundary_refine=args.boundary_refine,
+                   targets=args.targets, search_seed=args.search_seed)
     from tuning.job import check_freeze, check_options
     check_freeze(freeze)
     from tuning.risk import parse_requirement, parse_risk
