@@ -236,7 +236,7 @@ def study(preset: str = "realistic", *, stage: str | None = None, structures=DEF
                                                        "best_validation_risk", "validation_diverged")},
                              gains={"start": _floats(g0), "tuned": _floats(rep.gains)},
                              stress=rep.report["stress"], repair=rep.report["repair"],
-                             boundary=rep.report["boundary"])
+                             boundary=rep.report["boundary"], targets=rep.report["targets"])
     say(f"evaluation: {test_realizations} held-out realizations (seed {test_seed}) x {len(names)} structures")
     confs = [robustness.Configuration(n, STRUCTURES[n].description, tuned[n], configs[n]) for n in names]
     evaluation, _ = robustness.run_study(confs, plant, spec, test_realizations, test_seed, chunk=chunk, n_devices=n_dev,
