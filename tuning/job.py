@@ -313,6 +313,7 @@ def tune(preset: str = "realistic", *, stage: str | None = None, gains: str | No
         + f"validation risk {res.best_val_loss:.4g} at iteration {res.best_iteration} (restart {res.best_restart})"
         + (f"; the best validated, {res.val_loss_unchecked:.4g}, fails {len(res.unchecked_failed)} corner(s)"
            if res.stress_skipped else ""))
+
     def recover(res, say):
         """The repair pass and the boundary search toward res.unchecked_gains (the target T, a validated
         iterate failing corners): (the selection, the repair's report or None, the search's or None)."""
